@@ -1,0 +1,10 @@
+"""The gymnasium env, its registration and TorchRL factories."""
+
+from .corridor_env import FORWARD, LEFT, RIGHT, CorridorEnv, EnvConfig
+from .registration import BUILTIN_IDS, GENERIC_ID, WORLD_IDS, register_envs
+from .torchrl_env import make_gym_env
+
+__all__ = [
+    "BUILTIN_IDS", "FORWARD", "GENERIC_ID", "LEFT", "RIGHT", "WORLD_IDS", "CorridorEnv", "EnvConfig",
+    "make_gym_env", "register_envs",
+]

@@ -1,0 +1,257 @@
+"""The gymnasium env: a Turtlebot exploring a corridor world from depth images (Tai & Liu 2016)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..sim import CameraConfig, RobotConfig, SimConfig, Simulation
+from ..worlds import Route, World, clearance, load_world
+
+LEFT, FORWARD, RIGHT = 0, 1, 2
+#: Angular speed sign of each command (+ turns left, counter-clockwise seen from above).
+TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
+START_MODES = ("fixed", "jitter", "route")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Episode rules and start poses. Reward values are the paper's Table 2."""
+
+    step_reward: float = 1.0
+    """Reward of every move that does not end the episode."""
+    crash_reward: float = -50.0
+    """Reward of the move that ends the episode by a crash or by getting stuck."""
+    min_depth: float = 0.6
+    """An episode ends when the nearest depth reading drops below this, metres (paper: 0.6 m)."""
+    stuck_steps: int = 4
+    """The robot is stuck when it moved less than ``stuck_distance`` over this many steps."""
+    stuck_distance: float = 0.02
+    """Metres; see ``stuck_steps``."""
+    max_episode_steps: int = 1000
+    """Episodes are truncated (not terminated: a time limit bootstraps) after this many steps."""
+    start: str = "fixed"
+    """"fixed": one of the world's start poses; "jitter": that pose plus uniform noise;
+    "route": a random point of the route, heading along it, plus the jitter noise."""
+    jitter_xy: float = 0.15
+    """Half-width of the uniform position noise of "jitter" / "route" starts, metres."""
+    jitter_yaw: float = 0.25
+    """Half-width of the uniform heading noise of "jitter" / "route" starts, radians."""
+    start_clearance: float = 0.45
+    """Random starts closer than this to a wall or obstacle are drawn again, metres."""
+
+    def __post_init__(self):
+        if self.start not in START_MODES:
+            raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
+        if self.max_episode_steps < 1 or self.stuck_steps < 1:
+            raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
+
+
+class CorridorEnv(gym.Env):
+    """A Turtlebot 2 with a Kinect-like depth camera in a corridor world, simulated in pybullet.
+
+    ## Description
+    The robot moves at a constant forward speed; each step, one of three commands sets its turn
+    rate for one control period (0.5 s). It should explore the corridor as long as it can
+    without crashing, as in Tai & Liu, "Mobile robots exploration through CNN-based reinforcement
+    learning" (2016).
+
+    ## Action Space
+    ``Discrete(3)``: 0 turn left (+0.6 rad/s), 1 forward, 2 turn right (-0.6 rad/s); every
+    command moves forward at 0.25 m/s (see :class:`~torchrl_explore.sim.RobotConfig`).
+
+    ## Observation Space
+    ``Dict(depth=Box(0, 4.5, (120, 160), float32))``
+
+    | key     | shape      | unit   | meaning                                                     |
+    |---------|------------|--------|-------------------------------------------------------------|
+    | depth   | (120, 160) | metres | planar depth, 57 x 44 degree field of view, far clamped 4.5  |
+
+    ## Rewards
+    +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
+    (paper, Table 2).
+
+    ## Starting State
+    ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
+    are several); ``"jitter"``: that pose plus uniform noise (±0.15 m, ±0.25 rad); ``"route"``:
+    a uniformly random point of the route, heading along it, plus the same noise. Random starts
+    nearer than 0.45 m to a wall or obstacle are drawn again.
+
+    ## Episode End
+    Termination (reward -50): the minimum depth reading is below 0.6 m (cause ``"min_depth"``);
+    the base touches a wall (``"wall_contact"``) or an obstacle (``"obstacle_contact"``); the
+    robot moved less than 0.02 m over 4 steps (``"stuck"``).
+    Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
+
+    ## Info
+    ``pose`` (x, y, yaw), ``min_depth`` (m), ``cause`` (None while running), ``distance``
+    (metres driven this episode), ``progress`` (metres along the route, signed), ``laps``
+    (completed laps of a loop route), ``route_s`` (arc-length position on the route).
+
+    ## Arguments
+    ```python
+    import gymnasium as gym
+    import torchrl_explore  # registers the ids
+    env = gym.make("torchrl_explore/CircularCorridor-v0")
+    env = gym.make("torchrl_explore/Corridor-v0", world="my_world.json", start="route")
+    env = gym.make("torchrl_explore/StraightCorridor-v0", render_mode="rgb_array")
+    ```
+    ``world``: a built-in name or a world file path. ``config`` / ``robot`` / ``camera`` /
+    ``sim``: the dataclasses, or pass :class:`EnvConfig` fields directly as keywords
+    (``max_episode_steps=500``, ``start="jitter"``).
+
+    ## Version History
+    * v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 2}
+
+    def __init__(
+        self,
+        world: str | os.PathLike | World = "straight_corridor",
+        config: EnvConfig | None = None,
+        robot: RobotConfig = RobotConfig(),
+        camera: CameraConfig = CameraConfig(),
+        sim: SimConfig = SimConfig(),
+        render_mode: str | None = None,
+        **overrides,
+    ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if render_mode == "human" and not os.environ.get("DISPLAY"):
+            raise RuntimeError("render_mode='human' opens pybullet's GUI and needs a display (DISPLAY is not set); "
+                               "use render_mode='rgb_array' for a top-down picture")
+        config = config or EnvConfig()
+        if overrides:
+            known = EnvConfig.__dataclass_fields__
+            unknown = sorted(set(overrides) - set(known))
+            if unknown:
+                raise TypeError(f"CorridorEnv got unknown arguments {unknown}; EnvConfig fields are {sorted(known)}")
+            config = EnvConfig(**(asdict(config) | overrides))
+        self.world = load_world(world)
+        self.config = config
+        self.route = Route.of(self.world)
+        self.render_mode = render_mode
+        self.sim = Simulation(self.world, robot, camera, sim, gui=render_mode == "human")
+        self.robot_config = robot
+        self.action_space = spaces.Discrete(3)
+        self.observation_space = spaces.Dict(
+            {"depth": spaces.Box(0.0, camera.max_range, (camera.height, camera.width), np.float32)}
+        )
+        self._renderer = None
+        self._episode = _Episode.empty()
+
+    # -- gymnasium API ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose."""
+        super().reset(seed=seed)
+        pose = tuple((options or {}).get("pose") or self._draw_start())
+        self.sim.reset(*pose)
+        s = self.route.project(pose[:2]).s
+        self._episode = _Episode(start=pose, route_s=s, moves=deque([pose[:2]], maxlen=self.config.stuck_steps + 1))
+        self._episode.trail.append(pose[:2])
+        depth = self.sim.depth()
+        return {"depth": depth}, self._info(pose, depth, None)
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0 (left), 1 (forward) or 2 (right), got {action!r}")
+        ep = self._episode
+        r = self.robot_config
+        self.sim.step(r.linear_speed, TURN_SIGN[int(action)] * r.angular_speed)
+        pose = self.sim.pose()
+        depth = self.sim.depth()
+        ep.steps += 1
+        ep.distance += math.dist(pose[:2], ep.trail[-1])
+        ep.trail.append(pose[:2])
+        ep.moves.append(pose[:2])
+        s = self.route.project(pose[:2]).s
+        ep.progress += self.route.advance(ep.route_s, s)
+        ep.route_s = s
+
+        cause = self._crash_cause(depth)
+        terminated = cause is not None
+        truncated = not terminated and ep.steps >= self.config.max_episode_steps
+        if truncated:
+            cause = "time_limit"
+        reward = self.config.crash_reward if terminated else self.config.step_reward
+        return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None  # "human": pybullet's GUI window draws itself
+        if self._renderer is None:
+            from .render import TopDownRenderer
+
+            self._renderer = TopDownRenderer(self.world, self.sim.camera)
+        return self._renderer.draw(self.sim.pose(), self._episode.trail)
+
+    def close(self):
+        self.sim.close()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- internals -------------------------------------------------------------------------------
+    def _crash_cause(self, depth: np.ndarray) -> str | None:
+        contact = self.sim.contact()
+        if contact is not None:
+            return f"{contact.kind}_contact"
+        if float(depth.min()) < self.config.min_depth:
+            return "min_depth"
+        moves = self._episode.moves
+        if len(moves) == moves.maxlen and math.dist(moves[0], moves[-1]) < self.config.stuck_distance:
+            return "stuck"
+        return None
+
+    def _draw_start(self) -> tuple[float, float, float]:
+        c, rng, world = self.config, self.np_random, self.world
+        base = world.start_poses[int(rng.integers(len(world.start_poses)))]
+        if c.start == "fixed":
+            return base
+        for _ in range(1000):
+            if c.start == "route":
+                x, y, yaw = self.route.point_at(float(rng.uniform(0, self.route.length)))
+            else:
+                x, y, yaw = base
+            x, y = x + rng.uniform(-c.jitter_xy, c.jitter_xy), y + rng.uniform(-c.jitter_xy, c.jitter_xy)
+            yaw = yaw + rng.uniform(-c.jitter_yaw, c.jitter_yaw)
+            if clearance(world, (x, y)) >= c.start_clearance:
+                return float(x), float(y), float(yaw)
+        raise RuntimeError(f"{world.source}: no random start with {c.start_clearance} m clearance in 1000 draws")
+
+    def _info(self, pose, depth: np.ndarray, cause: str | None) -> dict:
+        ep = self._episode
+        laps = int(max(ep.progress, 0.0) // self.route.length) if self.world.loop else 0
+        return {
+            "pose": np.asarray(pose, dtype=np.float64),
+            "min_depth": float(depth.min()),
+            "cause": cause,
+            "distance": ep.distance,
+            "progress": ep.progress,
+            "laps": laps,
+            "route_s": ep.route_s,
+        }
+
+
+@dataclass
+class _Episode:
+    """Book-keeping of the running episode."""
+
+    start: tuple[float, float, float]
+    route_s: float
+    moves: deque
+    steps: int = 0
+    distance: float = 0.0
+    progress: float = 0.0
+    trail: list = field(default_factory=list)
+
+    @classmethod
+    def empty(cls) -> "_Episode":
+        return cls((0.0, 0.0, 0.0), 0.0, deque(maxlen=1))
