@@ -1,0 +1,33 @@
+"""Perception: the supervised depth CNN of Tai & Liu 2016, its checkpoints and its training.
+
+The TorchRL transforms that put the frozen CNN on an env live in ``torchrl_explore.transforms``.
+"""
+
+from .checkpoint import (
+    SHIPPED_PERCEPTION,
+    CheckpointError,
+    load_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+    shipped_checkpoint,
+)
+from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
+from .train import TrainConfig, TrainResult, plot_training, split_by_episode, train_perception
+
+__all__ = [
+    "COMMANDS",
+    "SHIPPED_PERCEPTION",
+    "CheckpointError",
+    "PerceptionConfig",
+    "PerceptionNet",
+    "TrainConfig",
+    "TrainResult",
+    "load_checkpoint",
+    "plot_training",
+    "preprocess_depth",
+    "read_checkpoint",
+    "save_checkpoint",
+    "shipped_checkpoint",
+    "split_by_episode",
+    "train_perception",
+]

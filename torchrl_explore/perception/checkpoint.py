@@ -1,0 +1,153 @@
+"""Perception checkpoints: plain-type dict + state_dict, written atomically, read with ``weights_only``.
+
+A checkpoint is::
+
+    {"format": "torchrl_explore.perception", "version": 1,
+     "config": PerceptionConfig.to_dict(), "state_dict": {...},
+     "info": {...}  # provenance and training metrics, plain types only}
+
+Nothing is pickled beyond what ``torch.load(weights_only=True)`` accepts, so loading a file from
+elsewhere cannot run code.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from .model import PerceptionConfig, PerceptionNet
+
+FORMAT = "torchrl_explore.perception"
+"""Value of the ``format`` key that marks a perception checkpoint."""
+VERSION = 1
+"""Checkpoint layout version; bumped when the layout changes."""
+
+SHIPPED_PERCEPTION = Path(__file__).resolve().parents[1] / "data" / "perception.pt"
+"""``torchrl_explore/data/perception.pt``: the trained weights shipped inside the package
+(``make_perception_transform()`` loads them). The one place that knows this path."""
+
+
+class CheckpointError(ValueError):
+    """A file that is not a usable perception checkpoint; the message names the file and why."""
+
+
+def save_checkpoint(path: str | os.PathLike, model: PerceptionNet, info: dict | None = None) -> Path:
+    """Write ``model`` (weights + config) to ``path`` atomically (temp file, then ``os.replace``).
+
+    A crash mid-write leaves the previous file intact rather than a truncated one.
+
+    Args:
+        path: destination ``.pt`` file; its folder is created if needed.
+        model: the network to save.
+        info: provenance / metrics to keep beside the weights (plain types: str, int, float,
+            bool, None, lists and dicts of them), e.g. validation accuracy and dataset files.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    checkpoint = {
+        "format": FORMAT,
+        "version": VERSION,
+        "config": model.config.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "info": {"torch": torch.__version__, **(info or {})},
+    }
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(checkpoint, f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """The raw checkpoint dict of ``path``, validated; see the module docstring for its keys.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        CheckpointError: if the file is truncated, not a torch file, holds objects that
+            ``weights_only`` refuses, or is not a perception checkpoint of this version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"perception checkpoint {path} does not exist")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
+        first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(
+            f"{path} is not a readable perception checkpoint (truncated, or not saved by "
+            f"save_checkpoint): {first_line}"
+        ) from e
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
+        found = sorted(map(str, checkpoint))[:8] if isinstance(checkpoint, dict) else type(checkpoint).__name__
+        raise CheckpointError(
+            f"{path} is not a perception checkpoint: expected a dict with format={FORMAT!r}, "
+            f"found {found}"
+        )
+    if checkpoint.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path} is perception checkpoint version {checkpoint.get('version')!r}; "
+            f"this code reads version {VERSION}"
+        )
+    return checkpoint
+
+
+def load_checkpoint(path: str | os.PathLike) -> PerceptionNet:
+    """The network saved in ``path``, on CPU, in eval mode.
+
+    The architecture is rebuilt from the checkpoint's own config, so a checkpoint of another
+    architecture loads as that architecture; weights that do not fit the config are an error.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        CheckpointError: naming the file and the mismatch (bad config, missing / unexpected /
+            mis-shaped tensors) instead of a raw ``load_state_dict`` traceback.
+    """
+    checkpoint = read_checkpoint(path)
+    try:
+        config = PerceptionConfig.from_dict(checkpoint["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad perception config: {e}") from e
+    model = PerceptionNet(config)
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    state_dict = checkpoint.get("state_dict")
+    if not isinstance(state_dict, dict):
+        raise CheckpointError(f"{path}: 'state_dict' is missing or not a dict")
+    found = {k: tuple(v.shape) for k, v in state_dict.items() if isinstance(v, torch.Tensor)}
+    problems = [f"missing {k} {s}" for k, s in expected.items() if k not in found]
+    problems += [f"unexpected {k}" for k in state_dict if k not in expected]
+    problems += [
+        f"{k}: checkpoint {found[k]} vs architecture {s}"
+        for k, s in expected.items()
+        if k in found and found[k] != s
+    ]
+    if problems:
+        raise CheckpointError(
+            f"{path}: weights do not match the architecture {config}: " + "; ".join(problems)
+        )
+    model.load_state_dict(state_dict)
+    return model.eval()
+
+
+def shipped_checkpoint() -> Path:
+    """Path of the shipped perception weights.
+
+    Raises:
+        FileNotFoundError: if they have not been trained / installed yet, saying how to make them.
+    """
+    if not SHIPPED_PERCEPTION.is_file():
+        raise FileNotFoundError(
+            f"no shipped perception weights at {SHIPPED_PERCEPTION}. Train some with "
+            "`torchrl-explore train-perception --data F.mcap ... --out perception.pt` and pass "
+            "that file, or copy it to that path."
+        )
+    return SHIPPED_PERCEPTION
