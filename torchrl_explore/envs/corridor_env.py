@@ -132,7 +132,9 @@ class CorridorEnv(gym.Env):
             known = EnvConfig.__dataclass_fields__
             unknown = sorted(set(overrides) - set(known))
             if unknown:
-                raise TypeError(f"CorridorEnv got unknown arguments {unknown}; EnvConfig fields are {sorted(known)}")
+                # Python's own wording: TorchRL's GymEnv retries without 'frameskip' on exactly this.
+                raise TypeError(f"CorridorEnv.__init__() got an unexpected keyword argument {unknown[0]!r} "
+                                f"(EnvConfig fields: {', '.join(sorted(known))})")
             config = EnvConfig(**(asdict(config) | overrides))
         self.world = load_world(world)
         self.config = config

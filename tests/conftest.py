@@ -1,0 +1,29 @@
+"""Shared fixtures: small worlds written to tmp files."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+@pytest.fixture
+def write_world(tmp_path):
+    """Write a world dict to a JSON file and return its path."""
+
+    def _write(data, name="world.json"):
+        path = tmp_path / name
+        path.write_text(json.dumps(data))
+        return path
+
+    return _write
+
+
+def box_room(size=4.0, wall_x=None, name="room"):
+    """A square room centred on the origin; ``wall_x`` adds a wall across it at that x (face = wall_x - 0.05)."""
+    h = size / 2
+    corners = [(-h, -h), (h, -h), (h, h), (-h, h)]
+    walls = [{"from": list(corners[i]), "to": list(corners[(i + 1) % 4])} for i in range(4)]
+    if wall_x is not None:
+        walls.append({"from": [wall_x, -h], "to": [wall_x, h]})
+    return {"name": name, "walls": walls, "start_poses": [[0.0, 0.0, 0.0]], "route": [[0, 0], [1, 0]]}

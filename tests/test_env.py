@@ -1,0 +1,208 @@
+"""The gymnasium env against the paper's episode rules, and the TorchRL wrappers around it."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import torchrl_explore  # noqa: F401  (registers the ids)
+from conftest import box_room
+from torchrl_explore.envs import BUILTIN_IDS, FORWARD, LEFT, CorridorEnv, make_gym_env
+from torchrl_explore.teleop import Expert
+from torchrl_explore.worlds import Route, load_world
+
+
+@pytest.mark.parametrize("env_id", sorted(BUILTIN_IDS))
+def test_registered_ids_pass_gymnasium_checker(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=1)
+    assert obs["depth"].shape == (120, 160) and obs["depth"].dtype == np.float32
+    assert set(info) == {"pose", "min_depth", "cause", "distance", "progress", "laps", "route_s"}
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(BUILTIN_IDS))
+def test_torchrl_gymenv_specs(env_id):
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymEnv(env_id, categorical_action_encoding=True)
+    check_env_specs(env)
+    env.close()
+
+
+def test_torchrl_parallel_env_two_workers():
+    from torchrl.envs import GymEnv, ParallelEnv
+    from torchrl.envs.utils import check_env_specs
+
+    # Both picklable forms that make a spawned worker import the package (and so register the ids).
+    for factory in (functools.partial(make_gym_env, "straight_corridor"),
+                    functools.partial(GymEnv, "torchrl_explore:torchrl_explore/StraightCorridor-v0",
+                                      categorical_action_encoding=True)):
+        env = ParallelEnv(2, factory)
+        try:
+            check_env_specs(env)
+            rollout = env.rollout(5, break_when_any_done=False)
+            assert rollout["next", "depth"].shape == (2, 5, 120, 160)
+        finally:
+            env.close()
+
+
+def test_generic_id_loads_any_world_file(write_world):
+    path = write_world(box_room(size=6.0))
+    env = gym.make("torchrl_explore/Corridor-v0", world=str(path))
+    assert env.unwrapped.world.name == "room"
+    env.reset(seed=0)
+    env.close()
+
+
+def test_forward_only_reaches_straight_corridor_end_in_25_to_35_steps():
+    env = CorridorEnv("straight_corridor")
+    env.reset(seed=0)
+    rewards = []
+    for _ in range(100):
+        _, reward, terminated, truncated, info = env.step(FORWARD)
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    env.close()
+    assert terminated and not truncated and info["cause"] == "min_depth"
+    assert 25 <= len(rewards) <= 35
+    assert rewards[-1] == -50 and set(rewards[:-1]) == {1.0}
+    assert sum(rewards) == pytest.approx(len(rewards) - 1 - 50)  # the paper's score: about -20
+
+
+def test_circular_route_length_and_expert_laps_without_crash():
+    env = CorridorEnv("circular_corridor", max_episode_steps=300)
+    route = Route.of(env.world)
+    step_len = env.robot_config.linear_speed * env.sim.sim_config.control_period
+    assert 110 <= route.length / step_len <= 150
+    obs, info = env.reset(seed=0)
+    expert = Expert(env.world)
+    for _ in range(300):
+        obs, reward, terminated, truncated, info = env.step(expert.act(info["pose"]))
+        assert not terminated, info
+    env.close()
+    assert truncated and info["cause"] == "time_limit"
+    assert info["laps"] >= 2 and info["distance"] > 1.9 * route.length
+
+
+def test_complex_world_expert_avoids_obstacles():
+    env = CorridorEnv("complex_world", max_episode_steps=250)
+    _, info = env.reset(seed=0)
+    expert = Expert(env.world)
+    for _ in range(250):
+        _, _, terminated, truncated, info = env.step(expert.act(info["pose"]))
+        assert not terminated, info
+    env.close()
+    assert info["laps"] >= 1
+
+
+def test_cannot_keep_turning():
+    for world in ("straight_corridor", "circular_corridor"):
+        env = CorridorEnv(world)
+        env.reset(seed=0)
+        for step in range(60):
+            _, reward, terminated, _, info = env.step(LEFT)
+            if terminated:
+                break
+        env.close()
+        assert terminated and reward == -50 and step < 20, (world, info)
+
+
+def test_obstacle_contact_and_stuck_causes(write_world):
+    room = box_room(size=8.0)
+    room["obstacles"] = [{"type": "box", "center": [0.9, 0.0], "size": [0.3, 2.0], "height": 0.3}]
+    env = CorridorEnv(str(write_world(room)), min_depth=0.0)  # the depth rule off: the body must feel it
+    env.reset(seed=0)
+    for _ in range(20):
+        *_, terminated, _, info = env.step(FORWARD)
+        if terminated:
+            break
+    assert info["cause"] == "obstacle_contact"
+    env.close()
+    env = CorridorEnv(str(write_world(box_room(size=8.0), "open.json")), stuck_distance=10.0)
+    env.reset(seed=0)
+    causes = [env.step(FORWARD)[4]["cause"] for _ in range(env.config.stuck_steps)]
+    assert causes == [None] * (env.config.stuck_steps - 1) + ["stuck"]
+    env.close()
+
+
+def test_truncation_is_not_termination():
+    env = CorridorEnv("circular_corridor", max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, reward, terminated, truncated, info = env.step(FORWARD)
+    assert truncated and not terminated and reward == 1.0 and info["cause"] == "time_limit"
+    env.close()
+
+
+def _rollout(env, seed, actions):
+    obs, info = env.reset(seed=seed)
+    frames, poses = [obs["depth"]], [info["pose"]]
+    for a in actions:
+        obs, *_, info = env.step(a)
+        frames.append(obs["depth"])
+        poses.append(info["pose"])
+    return np.stack(frames), np.stack(poses)
+
+
+def test_same_seed_same_trajectory_and_frames():
+    actions = [1, 1, 0, 1, 2, 2, 1, 1, 0, 1] * 2
+    a = CorridorEnv("circular_corridor", start="jitter")
+    b = CorridorEnv("circular_corridor", start="jitter")
+    fa, pa = _rollout(a, 7, actions)
+    _rollout(a, 3, actions[::-1])  # a different episode in between must not leak into the next
+    fa2, pa2 = _rollout(a, 7, actions)
+    fb, pb = _rollout(b, 7, actions)
+    for frames, poses in ((fa2, pa2), (fb, pb)):
+        assert np.array_equal(frames, fa) and np.array_equal(poses, pa)
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("mode", ["jitter", "route"])
+def test_random_starts_differ_by_seed_and_keep_clear(mode):
+    env = CorridorEnv("complex_world", start=mode)
+    starts = [env.reset(seed=s)[1]["pose"] for s in range(6)]
+    assert len({tuple(np.round(p, 6)) for p in starts}) == 6
+    world = load_world("complex_world")
+    from torchrl_explore.worlds import clearance
+
+    assert all(clearance(world, p[:2]) >= env.config.start_clearance for p in starts)
+    if mode == "route":  # spread along the route, not bunched near the fixed start
+        s = [env.route.project(p[:2]).s for p in starts]
+        assert max(s) - min(s) > env.route.length / 4
+    env.close()
+
+
+def test_reset_pose_option_and_bad_arguments():
+    env = CorridorEnv("circular_corridor")
+    _, info = env.reset(options={"pose": (1.0, 0.0, math.pi / 2)})
+    assert info["pose"][:2] == pytest.approx([1.0, 0.0], abs=1e-3)
+    with pytest.raises(ValueError, match="action must be"):
+        env.step(3)
+    env.close()
+    with pytest.raises(TypeError, match="unexpected keyword argument 'colour'"):
+        CorridorEnv("circular_corridor", colour="red")
+    with pytest.raises(ValueError, match="start must be one of"):
+        CorridorEnv("circular_corridor", start="anywhere")
+
+
+def test_rgb_array_render_and_human_without_display(monkeypatch):
+    env = gym.make("torchrl_explore/ComplexWorld-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(FORWARD)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 10  # a map, not a blank canvas
+    env.close()
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="needs a display"):
+        CorridorEnv("straight_corridor", render_mode="human")

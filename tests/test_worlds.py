@@ -1,0 +1,115 @@
+"""World files: every built-in loads, any documented file loads, every malformed case is named."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import pytest
+
+from torchrl_explore.worlds import Route, WorldError, builtin_worlds, load_world, parse_world
+
+GOOD = {
+    "name": "mine",
+    "walls": [{"from": [0, -1], "to": [6, -1], "thickness": 0.1, "height": 1.0}, {"from": [0, 1], "to": [6, 1]}],
+    "obstacles": [
+        {"type": "box", "center": [4, 0.5], "size": [0.4, 0.4], "yaw": 0.3, "height": 0.5},
+        {"type": "cylinder", "center": [5, -0.5], "radius": 0.2, "height": 0.5},
+    ],
+    "start_poses": [[1.0, 0.0, 0.0]],
+    "route": [[1, 0], [5.5, 0]],
+    "loop": False,
+}
+
+
+def test_builtins_listed_and_load():
+    assert builtin_worlds() == ["circular_corridor", "complex_world", "straight_corridor"]
+    for name in builtin_worlds():
+        world = load_world(name)
+        assert world.name == name
+        assert world.walls and world.start_poses and len(world.route) >= 2
+    assert load_world("complex_world").obstacles and load_world("circular_corridor").loop
+
+
+def test_user_file_round_trips(write_world):
+    world = load_world(write_world(GOOD))
+    assert [o.type for o in world.obstacles] == ["box", "cylinder"]
+    assert world.walls[1].thickness == 0.1 and world.walls[1].height == 1.0  # defaults
+    again = parse_world(json.loads(json.dumps(world.to_dict())))
+    assert again == world
+
+
+def test_unknown_key_warns(write_world):
+    data = dict(GOOD, colour="blue")
+    with pytest.warns(UserWarning, match="colour"):
+        load_world(write_world(data))
+
+
+def _mutate(path, value):
+    """Copy of GOOD with the item at ``path`` (a key tuple) set to ``value`` (None deletes it)."""
+    data = copy.deepcopy(GOOD)
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    if value is None:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    "path, value, key, problem",
+    [
+        (("walls",), None, "walls", "missing"),
+        (("route",), None, "route", "missing"),
+        (("start_poses",), None, "start_poses", "missing"),
+        (("walls",), "a wall", "walls", "must be a list"),
+        (("walls", 0, "from"), [0, "x"], "walls[0].from[1]", "must be a number"),
+        (("walls", 0, "to"), [0, -1], "walls[0]", "zero length"),
+        (("walls", 0, "thickness"), -0.1, "walls[0].thickness", "> 0"),
+        (("walls", 1, "to"), [6, float("nan")], "walls[1].to[1]", "finite"),
+        (("obstacles", 0, "type"), "sphere", "obstacles[0].type", "'box' or 'cylinder'"),
+        (("obstacles", 1, "radius"), None, "obstacles[1].radius", "missing"),
+        (("start_poses", 0), [0.0, -1.0, 0.0], "start_poses[0]", "inside or within"),
+        (("start_poses", 0), [1.0, 0.0], "start_poses[0]", "list of 3 numbers"),
+        (("route",), [[1, 0]], "route", "at least 2"),
+        (("route", 1), [1, 0], "route[1]", "zero-length"),
+        (("loop",), "yes", "loop", "true or false"),
+        (("name",), "", "name", "non-empty"),
+    ],
+)
+def test_malformed_world_names_file_key_problem(write_world, path, value, key, problem):
+    file = write_world(_mutate(path, value), name="bad_world.json")
+    with pytest.raises(WorldError) as err:
+        load_world(file)
+    msg = str(err.value)
+    assert str(file) in msg and f"'{key}'" in msg and problem in msg
+
+
+def test_not_json_and_missing_file(tmp_path):
+    bad = tmp_path / "broken.json"
+    bad.write_text("{ not json")
+    with pytest.raises(WorldError, match="broken.json: not valid JSON"):
+        load_world(bad)
+    with pytest.raises(WorldError, match="no such world file"):
+        load_world(tmp_path / "absent.json")
+    with pytest.raises(WorldError, match="top level"):
+        parse_world([1, 2], source="list.json")
+
+
+def test_route_projection_progress_and_wrap():
+    route = Route([[0, 0], [4, 0], [4, 2], [0, 2]], loop=True)
+    assert route.length == pytest.approx(12.0)
+    p = route.project((2.0, 0.3))
+    assert p.s == pytest.approx(2.0) and p.lateral == pytest.approx(0.3) and p.heading == pytest.approx(0.0)
+    assert route.project((2.0, -0.3)).lateral == pytest.approx(-0.3)
+    x, y, heading = route.point_at(13.0)  # wraps to s = 1 on the first leg
+    assert (x, y) == pytest.approx((1.0, 0.0)) and heading == pytest.approx(0.0)
+    assert route.advance(11.5, 0.5) == pytest.approx(1.0)  # across the seam, forwards
+    assert route.advance(0.5, 11.5) == pytest.approx(-1.0)
+    open_route = Route([[0, 0], [3, 0]], loop=False)
+    assert open_route.point_at(10.0)[:2] == pytest.approx((3.0, 0.0))
+    assert open_route.advance(2.0, 1.0) == -1.0
+    assert math.isclose(Route.of(load_world("circular_corridor")).length, 16.4)
