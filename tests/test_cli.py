@@ -1,0 +1,61 @@
+"""The ``torchrl-explore`` command line: each command's fast path, and its errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchrl_explore.cli import main
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_worlds_list(capsys):
+    assert main(["worlds", "list"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in ("straight_corridor", "circular_corridor", "complex_world"))
+
+
+def test_worlds_show_png(tmp_path, capsys, write_world):
+    from conftest import box_room
+
+    for world in ("complex_world", str(write_world(box_room()))):
+        png = tmp_path / "map.png"
+        assert main(["worlds", "show", world, "--png", str(png)]) == 0
+        assert png.read_bytes()[:8] == PNG_MAGIC
+    assert "route" in capsys.readouterr().out
+
+
+def test_bad_world_is_one_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"name": "x", "walls": [], "start_poses": [[0, 0, 0]], "route": [[0, 0], [1, 0]]}))
+    assert main(["worlds", "show", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.json" in err and "'walls'" in err and "Traceback" not in err
+
+
+def test_demo_writes_pictures_and_summary(tmp_path):
+    assert main(["demo", "--world", "straight_corridor", "--steps", "40", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    # forward to the dead end (about 30 steps) crashes once, then a second episode starts
+    assert summary["episodes"][0]["cause"] == "min_depth" and len(summary["episodes"]) == 2
+    for name in ("trajectory.png", "depth.png"):
+        assert (tmp_path / name).read_bytes()[:8] == PNG_MAGIC
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("torchrl-explore", path=str(Path(sys.executable).parent))
+    assert exe is not None
+    result = subprocess.run([exe, "worlds", "list"], capture_output=True, text=True)
+    assert result.returncode == 0 and "complex_world" in result.stdout
+
+
+def test_unknown_option_is_rejected(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--wrold", "x"])
+    assert exc.value.code == 2 and "--wrold" in capsys.readouterr().err
