@@ -13,11 +13,12 @@ elsewhere cannot run code.
 from __future__ import annotations
 
 import os
-import tempfile
+import re
 from pathlib import Path
 
 import torch
 
+from ..fileio import atomic_path
 from .model import PerceptionConfig, PerceptionNet
 
 FORMAT = "torchrl_explore.perception"
@@ -48,24 +49,16 @@ def save_checkpoint(path: str | os.PathLike, model: PerceptionNet, info: dict | 
     Returns:
         The path written.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     checkpoint = {
         "format": FORMAT,
         "version": VERSION,
         "config": model.config.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-        "info": {"torch": torch.__version__, **(info or {})},
+        "info": {"torch": str(torch.__version__), **(info or {})},
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(checkpoint, f)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-    return path
+    with atomic_path(path) as tmp:
+        torch.save(checkpoint, tmp)
+    return Path(path)
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
@@ -82,13 +75,10 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
-        first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(
-            f"{path} is not a readable perception checkpoint (truncated, or not saved by "
-            f"save_checkpoint): {first_line}"
-        ) from e
+        raise CheckpointError(f"{path} is not a readable perception checkpoint: {_load_failure(e)}") from e
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
-        found = sorted(map(str, checkpoint))[:8] if isinstance(checkpoint, dict) else type(checkpoint).__name__
+        found = (f"keys {sorted(map(str, checkpoint))[:8]}" if isinstance(checkpoint, dict)
+                 else f"a {type(checkpoint).__name__}")
         raise CheckpointError(
             f"{path} is not a perception checkpoint: expected a dict with format={FORMAT!r}, "
             f"found {found}"
@@ -99,6 +89,21 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
             f"this code reads version {VERSION}"
         )
     return checkpoint
+
+
+def _load_failure(error: Exception) -> str:
+    """One line saying why ``torch.load(weights_only=True)`` failed (its own message is a page
+    that suggests ``weights_only=False``, which we never want a user to do on an unknown file)."""
+    message = str(error)
+    refused = re.search(r"Unsupported global: GLOBAL (\S+)", message)
+    if refused:
+        return f"it holds a pickled {refused.group(1)}, which weights-only loading refuses"
+    if "Weights only load failed" in message or "invalid load key" in message:
+        return "not a torch checkpoint file"
+    if "central directory" in message or isinstance(error, EOFError):
+        return "the file is truncated or corrupt"
+    first = message.strip().splitlines()[0] if message.strip() else type(error).__name__
+    return first[:200]
 
 
 def load_checkpoint(path: str | os.PathLike) -> PerceptionNet:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from ..fileio import atomic_path
 from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
 
 
@@ -308,8 +308,6 @@ def plot_training(result: TrainResult, path: str | os.PathLike) -> Path:
     """
     from matplotlib.figure import Figure  # no pyplot: no global backend state, works headless
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     epochs = [h["epoch"] for h in result.history]
     fig = Figure(figsize=(13, 4), layout="constrained")
     ax_loss, ax_acc, ax_cm = fig.subplots(1, 3)
@@ -333,12 +331,6 @@ def plot_training(result: TrainResult, path: str | os.PathLike) -> Path:
     ax_cm.set_xlabel("predicted")
     ax_cm.set_ylabel("expert")
     ax_cm.set_title(f"validation, accuracy {result.val_accuracy:.1%}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-    return path
+    return Path(path)
