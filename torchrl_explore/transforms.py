@@ -1,0 +1,227 @@
+"""TorchRL transforms that turn a depth observation into the frozen CNN's feature maps.
+
+They need nothing from this project's simulator: any TorchRL env whose observation has a
+``(..., 120, 160)`` metric depth entry can use them. The usual way is the Compose the CNN was
+trained with::
+
+    from torchrl.envs import GymEnv, TransformedEnv
+    from torchrl_explore.transforms import make_perception_transform
+
+    env = TransformedEnv(
+        GymEnv("torchrl_explore/StraightCorridor-v0", categorical_action_encoding=True),
+        make_perception_transform("perception.pt"),  # or () for the shipped weights
+    )
+    env.reset()["features"].shape  # torch.Size([64, 15, 20])
+
+On someone else's env, name its depth key (and keep its other keys untouched)::
+
+    env = TransformedEnv(their_env, make_perception_transform("perception.pt", in_key="depth_image"))
+
+On a batched env put the CNN on the outer env, so that it runs once on the whole batch::
+
+    env = TransformedEnv(ParallelEnv(4, make_env), make_perception_transform("perception.pt"))
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
+from torchrl.envs.transforms import Compose, Transform
+from torchrl.envs.transforms.transforms import _apply_to_composite
+from torchrl.envs.transforms.utils import _set_missing_tolerance
+
+from .perception.checkpoint import load_checkpoint, shipped_checkpoint
+from .perception.model import PerceptionConfig, PerceptionNet, preprocess_depth
+
+__all__ = ["DepthPreprocess", "PerceptionTransform", "make_perception_transform"]
+
+
+def _check_trailing_shape(who: str, key, shape: torch.Size, expected: tuple[int, ...], hint: str) -> None:
+    if tuple(shape[-len(expected):]) != expected or len(shape) < len(expected):
+        raise ValueError(
+            f"{who}: '{key}' must have shape (..., {', '.join(map(str, expected))}){hint}, "
+            f"got {tuple(shape)}"
+        )
+
+
+class DepthPreprocess(Transform):
+    """Metric depth ``(..., H, W)`` -> CNN input ``(..., 1, H, W)`` float32 in [0, 1].
+
+    Pixels without a reading (NaN, inf, 0, negative) become the config's ``invalid`` value
+    (``"zero"``: 0.0, or ``"max_range"``: 1.0); the rest are clamped to ``[0, max_range]`` and
+    scaled by ``max_range``. Applied on step and on reset.
+
+    Args:
+        config: frame size, range and invalid-pixel policy; use the one of the CNN that will
+            read the output (``make_perception_transform`` does).
+        in_keys: depth entries to read; default ``["depth"]``.
+        out_keys: where to write; default: over the ``in_keys``.
+
+    Raises:
+        ValueError: at spec time or on data, if a frame is not ``(..., H, W)``.
+    """
+
+    def __init__(
+        self,
+        config: PerceptionConfig = PerceptionConfig(),
+        in_keys: list | None = None,
+        out_keys: list | None = None,
+    ):
+        in_keys = ["depth"] if in_keys is None else in_keys
+        super().__init__(in_keys=in_keys, out_keys=in_keys if out_keys is None else out_keys)
+        self.config = config
+
+    def _apply_transform(self, depth: torch.Tensor) -> torch.Tensor:
+        _check_trailing_shape("DepthPreprocess", self.in_keys, depth.shape, self.config.frame_shape, " metres")
+        return preprocess_depth(depth, self.config)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        with _set_missing_tolerance(self, True):
+            return self._call(tensordict_reset)
+
+    @_apply_to_composite
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        shape = observation_spec.shape
+        _check_trailing_shape("DepthPreprocess", self.in_keys, shape, self.config.frame_shape, " metres")
+        return Bounded(
+            low=0.0,
+            high=1.0,
+            shape=(*shape[:-2], 1, *shape[-2:]),
+            dtype=torch.float32,
+            device=observation_spec.device,
+        )
+
+
+class PerceptionTransform(Transform):
+    """Frozen perception CNN: preprocessed depth ``(..., 1, 120, 160)`` -> ``(..., 64, 15, 20)``.
+
+    The network is in eval mode, its parameters do not require grad and it runs under
+    ``torch.no_grad()``, so a DQN optimiser can never change it and no graph is kept. It is a
+    submodule of the transform: ``env.to(device)`` / ``transform.to(device)`` moves it. The maps
+    are returned on the input's device. Applied on step and on reset; works for any batch shape.
+    Expects the output of :class:`DepthPreprocess` (see :func:`make_perception_transform`).
+
+    Args:
+        model_or_checkpoint: a :class:`~torchrl_explore.perception.PerceptionNet` or the path
+            of a checkpoint saved by ``save_checkpoint``.
+        in_keys: preprocessed depth entries; default ``["depth"]``.
+        out_keys: feature entries to write, one per in key; default ``["features"]``.
+        del_keys: drop the ``in_keys`` from the output and the spec (saves replay memory when
+            nothing downstream needs the depth).
+
+    Raises:
+        TypeError: if ``model_or_checkpoint`` is neither a network nor a path.
+        ValueError: if in_keys and out_keys differ in length, or an input is not
+            ``(..., 1, H, W)``.
+    """
+
+    def __init__(
+        self,
+        model_or_checkpoint: PerceptionNet | str | os.PathLike,
+        in_keys: list | None = None,
+        out_keys: list | None = None,
+        del_keys: bool = False,
+    ):
+        model = _as_model(model_or_checkpoint)
+        in_keys = ["depth"] if in_keys is None else in_keys
+        out_keys = ["features"] if out_keys is None else out_keys
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        if len(self.in_keys) != len(self.out_keys):
+            raise ValueError(f"PerceptionTransform: in_keys {self.in_keys} and out_keys {self.out_keys} differ in length")
+        self.model = model.eval().requires_grad_(False)
+        self.del_keys = del_keys
+
+    def train(self, mode: bool = True) -> PerceptionTransform:
+        """Keeps the CNN in eval mode whatever ``mode`` the env or policy asks for: it is frozen."""
+        super().train(mode)
+        self.model.eval()
+        return self
+
+    @property
+    def _input_shape(self) -> tuple[int, int, int]:
+        return (1, *self.model.config.frame_shape)
+
+    def _apply_transform(self, x: torch.Tensor) -> torch.Tensor:
+        _check_trailing_shape("PerceptionTransform", self.in_keys, x.shape, self._input_shape,
+                              " (DepthPreprocess output)")
+        lead = x.shape[:-3]
+        device = next(self.model.parameters()).device
+        with torch.no_grad():
+            maps = self.model.features(x.reshape(-1, *self._input_shape).to(device))
+        return maps.reshape(*lead, *self.model.config.feature_shape).to(x.device)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict = super()._call(next_tensordict)
+        if self.del_keys:
+            next_tensordict.exclude(*self.in_keys, inplace=True)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        with _set_missing_tolerance(self, True):
+            return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        if not isinstance(observation_spec, Composite):
+            raise ValueError(f"PerceptionTransform needs a Composite observation spec, got {type(observation_spec).__name__}")
+        observation_spec = observation_spec.clone()
+        keys = observation_spec.keys(True, True)
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            if in_key not in keys:
+                continue
+            spec = observation_spec[in_key]
+            _check_trailing_shape("PerceptionTransform", in_key, spec.shape, self._input_shape,
+                                  " (DepthPreprocess output)")
+            observation_spec[out_key] = Unbounded(
+                shape=(*spec.shape[:-3], *self.model.config.feature_shape),
+                dtype=torch.float32,
+                device=spec.device,
+            )
+            if self.del_keys:
+                del observation_spec[in_key]
+        return observation_spec
+
+
+def _as_model(model_or_checkpoint) -> PerceptionNet:
+    if isinstance(model_or_checkpoint, PerceptionNet):
+        return model_or_checkpoint
+    if isinstance(model_or_checkpoint, (str, os.PathLike)):
+        return load_checkpoint(model_or_checkpoint)
+    raise TypeError(
+        f"expected a PerceptionNet or a checkpoint path, got {type(model_or_checkpoint).__name__}"
+    )
+
+
+def make_perception_transform(
+    model_or_checkpoint: PerceptionNet | str | os.PathLike | None = None,
+    in_key="depth",
+    out_key="features",
+    del_keys: bool = False,
+) -> Compose:
+    """``DepthPreprocess -> PerceptionTransform`` with the preprocessing the CNN was trained with.
+
+    Args:
+        model_or_checkpoint: a network, a checkpoint path, or ``None`` for the shipped weights
+            (``torchrl_explore/data/perception.pt``).
+        in_key: the env's metric depth entry, ``(..., 120, 160)``; it is replaced by its
+            preprocessed ``(..., 1, 120, 160)`` form.
+        out_key: where the ``(..., 64, 15, 20)`` feature maps go.
+        del_keys: drop the depth entry once the features are computed.
+
+    Raises:
+        FileNotFoundError: with no argument, if the shipped weights are not installed.
+        CheckpointError: if the checkpoint is not a usable perception checkpoint.
+
+    Examples:
+        >>> env = TransformedEnv(GymEnv("torchrl_explore/StraightCorridor-v0"),
+        ...                      make_perception_transform("perception.pt"))
+        >>> env.rollout(3)["next", "features"].shape
+        torch.Size([3, 64, 15, 20])
+    """
+    model = _as_model(shipped_checkpoint() if model_or_checkpoint is None else model_or_checkpoint)
+    return Compose(
+        DepthPreprocess(model.config, in_keys=[in_key]),
+        PerceptionTransform(model, in_keys=[in_key], out_keys=[out_key], del_keys=del_keys),
+    )
