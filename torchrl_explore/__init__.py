@@ -5,7 +5,7 @@ Importing the package registers the gymnasium ids ``torchrl_explore/StraightCorr
 ``torchrl_explore/Corridor-v0`` (any world file: ``world=PATH``).
 """
 
-from .envs.registration import register_envs
+from .registration import register_envs
 
 __version__ = "0.1.0"
 

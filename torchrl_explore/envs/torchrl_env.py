@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from ..worlds import World
-from .registration import GENERIC_ID, WORLD_IDS
+from ..registration import GENERIC_ID, WORLD_IDS
 
 
 def make_gym_env(world: str | os.PathLike | World = "straight_corridor", device="cpu", **env_kwargs):

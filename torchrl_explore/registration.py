@@ -1,4 +1,5 @@
-"""The one place the gymnasium ids are registered (imported by ``import torchrl_explore``).
+"""The one place the gymnasium ids are registered (by ``import torchrl_explore``, which stays light:
+nothing here imports pybullet or torch).
 
 Spawned worker processes (TorchRL's ``ParallelEnv`` and collectors use the spawn start method)
 register the ids as soon as they import the package; ``"torchrl_explore:torchrl_explore/..."``
