@@ -116,6 +116,12 @@ class McapScan:
             raise DatasetError(f"{self.path}: topic {channel.topic}: undecodable message at "
                                f"{message.log_time} ns ({exc})") from None
 
+    def warn_if_truncated(self, detail: str) -> None:
+        """Warn (:class:`TruncatedRecordingWarning`) when the scan ended without reaching the footer."""
+        if not self.complete:
+            warnings.warn(f"{self.path}: no footer (the recorder was killed or the file is truncated); {detail}",
+                          TruncatedRecordingWarning, stacklevel=3)
+
     def type_of(self, channel: Channel) -> str:
         """The message type (schema name) of a channel, '' when it has no schema."""
         schema = self.schemas.get(channel.schema_id)
@@ -268,10 +274,8 @@ class RecordingReader:
         if frames == 0:
             raise DatasetError(f"{self.path}: no complete frame" + ("" if scan.complete else
                                " (the file ends before its first complete chunk: truncated)"))
-        if not scan.complete:
-            warnings.warn(f"{self.path}: no footer (the recorder was killed or the file is truncated); read "
-                          f"{frames} frames by a linear scan, dropped {self.dropped} incomplete step(s) at the end",
-                          TruncatedRecordingWarning, stacklevel=3)
+        scan.warn_if_truncated(f"read {frames} frames by a linear scan, dropped {self.dropped} incomplete "
+                               f"step(s) at the end")
 
 
 @dataclass

@@ -106,8 +106,13 @@ class Recorder:
         # buffer, so push it to the OS every step (a no-op while the chunk is still building).
         self._file.flush()
 
-    def end_episode(self, world: str, end: str, **extra) -> bool:
+    def end_episode(self, world: str | None, end: str, **extra) -> bool:
         """Close the running episode (the frames since the last call) with its world and cause.
+
+        Args:
+            world: the world's name (None for an imported bag).
+            end: why it ended: the env's cause, or e.g. ``"recording_end"``.
+            extra: more JSON-able values for the episode record (laps, distance).
 
         Returns False (and writes nothing) when no frame was written since the last episode ended.
         """

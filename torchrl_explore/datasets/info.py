@@ -1,0 +1,78 @@
+"""``dataset info``: what a recording holds, read by streaming (frames are not kept)."""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+
+from .messages import LABEL_NAMES, Topics
+from .reader import RecordingReader
+
+
+def dataset_info(paths: str | os.PathLike | Sequence[str | os.PathLike], topics: Topics = Topics()) -> dict:
+    """Summarise recordings.
+
+    Args:
+        paths: one ``.mcap`` file or several.
+        topics: topic names to read.
+
+    Returns:
+        ``{"files": [...], "total": {...}}``. Each file: ``path``, ``bytes``, ``complete``,
+        ``frames``, ``duration_s`` (first to last frame), ``labels`` (name -> count), ``episodes``,
+        ``ends`` (episode end -> count), ``worlds``, ``labeller``, ``package_version``, ``topics``
+        (topic -> {type, count}). The total sums frames, labels and episodes.
+
+    Raises:
+        DatasetError: a file cannot be read (a truncated one warns and is summarised as read).
+    """
+    paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+    files = [_file_info(Path(p), topics) for p in paths]
+    labels = Counter()
+    for f in files:
+        labels.update(f["labels"])
+    total = {"files": len(files), "frames": sum(f["frames"] for f in files),
+             "episodes": sum(f["episodes"] for f in files), "duration_s": sum(f["duration_s"] for f in files),
+             "labels": {name: labels[name] for name in LABEL_NAMES}}
+    return {"files": files, "total": total}
+
+
+def _file_info(path: Path, topics: Topics) -> dict:
+    reader = RecordingReader(path, topics)
+    labels, first, last, episodes = Counter(), None, None, set()
+    for sample in reader:
+        labels[LABEL_NAMES[sample.label]] += 1
+        first = sample.stamp_ns if first is None else first
+        last = sample.stamp_ns
+        episodes.add(sample.episode)
+    meta = reader.metadata
+    return {
+        "path": str(path), "bytes": path.stat().st_size, "complete": reader.complete,
+        "frames": sum(labels.values()), "duration_s": round((last - first) / 1e9, 3),
+        "labels": {name: labels[name] for name in LABEL_NAMES}, "episodes": len(episodes),
+        "ends": dict(Counter(r["end"] for r in reader.episode_records)),
+        "worlds": sorted({r["world"] for r in reader.episode_records if r.get("world")}),
+        "labeller": meta.get("labeller", {}).get("kind"), "package_version": meta.get("package_version"),
+        "topics": {t: {"type": kind, "count": n} for t, (kind, n) in reader.topic_info.items()},
+    }
+
+
+def format_dataset_info(info: dict) -> str:
+    """The text ``torchrl-explore dataset info`` prints: a block per file, then a total line."""
+    lines = []
+    for f in info["files"]:
+        shares = ", ".join(f"{name} {n} ({n / max(f['frames'], 1):.0%})" for name, n in f["labels"].items())
+        lines += [f"{f['path']}: {f['frames']} frames, {f['duration_s']:.1f} s, {f['episodes']} episode(s), "
+                  f"{f['bytes'] / 1e6:.2f} MB" + ("" if f["complete"] else " (TRUNCATED: prefix read)"),
+                  f"  labels: {shares}",
+                  f"  labeller: {f['labeller']}, worlds: {', '.join(f['worlds']) or '-'}, "
+                  f"episode ends: {f['ends'] or '-'}, written by torchrl_explore {f['package_version']}"]
+        lines += [f"  {topic:28s} {t['type']:26s} {t['count']:7d}" for topic, t in f["topics"].items()]
+    t = info["total"]
+    lines.append(f"total: {t['files']} file(s), {t['frames']} frames, {t['episodes']} episode(s), "
+                 f"{t['duration_s']:.1f} s, labels {t['labels']}")
+    return "\n".join(lines)
+
+
+__all__ = ["dataset_info", "format_dataset_info"]
