@@ -206,3 +206,26 @@ def test_rgb_array_render_and_human_without_display(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     with pytest.raises(RuntimeError, match="needs a display"):
         CorridorEnv("straight_corridor", render_mode="human")
+
+
+def test_episode_state_resumes_bit_for_bit_in_a_fresh_env():
+    actions = [1, 0, 1, 1, 2, 1, 0, 0, 1, 2] * 3
+    a = CorridorEnv("complex_world", start="jitter")
+    a.reset(seed=5)
+    for act in actions[:12]:
+        a.step(act)
+    state = a.get_state()
+    rest = [a.step(act) for act in actions[12:]]
+    a.close()
+    b = CorridorEnv("complex_world", start="jitter")
+    b.reset(seed=99)
+    b.step(0)  # another history first
+    b.restore_on_next_reset(state)
+    _, info = b.reset()
+    assert info["pose"] == pytest.approx(state["episode"]["trail"][-1] + [info["pose"][2]])
+    again = [b.step(act) for act in actions[12:]]
+    for (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) in zip(rest, again):
+        assert np.array_equal(o1["depth"], o2["depth"]) and (r1, te1, tr1) == (r2, te2, tr2)
+        assert np.array_equal(i1["pose"], i2["pose"]) and i1["distance"] == i2["distance"]
+    assert a.np_random.random() == b.np_random.random()  # the RNG continues where it was
+    b.close()

@@ -148,10 +148,18 @@ class CorridorEnv(gym.Env):
         )
         self._renderer = None
         self._episode = _Episode.empty()
+        self._pending_state: dict | None = None
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose."""
+        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose.
+
+        After :meth:`restore_on_next_reset`, the next reset instead resumes the saved episode
+        where it was (the way a collector built anew picks up a killed run).
+        """
+        if self._pending_state is not None:
+            state, self._pending_state = self._pending_state, None
+            return self._restore(state)
         super().reset(seed=seed)
         pose = tuple((options or {}).get("pose") or self._draw_start())
         self.sim.reset(*pose)
@@ -166,7 +174,8 @@ class CorridorEnv(gym.Env):
             raise ValueError(f"action must be 0 (left), 1 (forward) or 2 (right), got {action!r}")
         ep = self._episode
         r = self.robot_config
-        self.sim.step(r.linear_speed, TURN_SIGN[int(action)] * r.angular_speed)
+        ep.command = (r.linear_speed, TURN_SIGN[int(action)] * r.angular_speed)
+        self.sim.step(*ep.command)
         pose = self.sim.pose()
         depth = self.sim.depth()
         ep.steps += 1
@@ -199,6 +208,42 @@ class CorridorEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    # -- saving and resuming a running episode ---------------------------------------------------
+    def get_state(self) -> dict:
+        """Everything needed to continue this episode bit for bit in another process.
+
+        Physics (pybullet's saveBullet file as ``bytes``), the last command, the episode's
+        book-keeping and the env's RNG state: plain types only, so it fits a ``weights_only``
+        checkpoint.
+        """
+        ep = self._episode
+        return {
+            "physics": self.sim.snapshot(),
+            "command": list(ep.command),
+            "episode": {"start": list(ep.start), "route_s": ep.route_s, "moves": [list(m) for m in ep.moves],
+                        "steps": ep.steps, "distance": ep.distance, "progress": ep.progress,
+                        "trail": [list(t) for t in ep.trail]},
+            "np_random": self.np_random.bit_generator.state,
+        }
+
+    def restore_on_next_reset(self, state: dict) -> None:
+        """Make the next :meth:`reset` resume ``state`` (from :meth:`get_state`) instead of starting anew."""
+        self._pending_state = state
+
+    def _restore(self, state: dict):
+        e = state["episode"]
+        self.sim.restore(bytes(state["physics"]), *state["command"])
+        self._episode = _Episode(
+            start=tuple(e["start"]), route_s=e["route_s"],
+            moves=deque((tuple(m) for m in e["moves"]), maxlen=self.config.stuck_steps + 1),
+            steps=e["steps"], distance=e["distance"], progress=e["progress"],
+            trail=[tuple(t) for t in e["trail"]], command=tuple(state["command"]),
+        )
+        self.np_random.bit_generator.state = state["np_random"]
+        pose = self.sim.pose()
+        depth = self.sim.depth()
+        return {"depth": depth}, self._info(pose, depth, None)
 
     # -- internals -------------------------------------------------------------------------------
     def _crash_cause(self, depth: np.ndarray) -> str | None:
@@ -253,6 +298,7 @@ class _Episode:
     distance: float = 0.0
     progress: float = 0.0
     trail: list = field(default_factory=list)
+    command: tuple[float, float] = (0.0, 0.0)  #: (linear, angular) of the last step
 
     @classmethod
     def empty(cls) -> "_Episode":

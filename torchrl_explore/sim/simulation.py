@@ -5,6 +5,8 @@ Every pybullet call names its client, so several simulations can live in one pro
 
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +91,27 @@ class Simulation:
             if kind is not None:
                 return Contact(kind, pt[2])
         return None
+
+    def snapshot(self) -> bytes:
+        """The full physics state (poses, velocities, motor targets' effect, contact caches) as bytes.
+
+        pybullet's ``saveBullet`` file, read back: unlike ``saveState`` it outlives the process, so a
+        killed training run resumes with exactly the physics it had.
+        """
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "state.bullet")
+            p.saveBullet(path, physicsClientId=self.client)
+            with open(path, "rb") as f:
+                return f.read()
+
+    def restore(self, snapshot: bytes, linear: float, angular: float) -> None:
+        """Restore a :meth:`snapshot`; the wheel motors get the command that was running."""
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "state.bullet")
+            with open(path, "wb") as f:
+                f.write(snapshot)
+            p.restoreState(fileName=path, physicsClientId=self.client)
+        self.robot.drive(linear, angular)
 
     def close(self) -> None:
         if self.client >= 0 and p.isConnected(self.client):

@@ -1,0 +1,125 @@
+"""DQN settings: one dataclass, named presets, and strict overrides.
+
+``paper`` is Table 1 of Tai & Liu (2016) exactly; ``tuned`` is what reaches the goals best here
+(its choices and their measured effect are in the README's results section).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Control network, DQN and evaluation schedule."""
+
+    hidden: tuple[int, ...] = (256, 128, 64)
+    """Sizes of the control network's three fully connected hidden layers."""
+    iterations: int = 15_000
+    """Environment steps of training; one gradient step each once learning starts (paper: 15,000)."""
+    batch_size: int = 32
+    """Transitions per gradient step (paper: 32)."""
+    buffer_size: int = 5_000
+    """Replay memory capacity, transitions (paper: 5,000)."""
+    learning_starts: int = 32
+    """Random-action steps that fill the buffer before the first gradient step."""
+    gamma: float = 0.85
+    """Discount factor (paper: 0.85)."""
+    optimizer: str = "sgd"
+    """"sgd" (paper) or "adam"."""
+    lr: float = 1e-6
+    """Learning rate (paper: 1e-6)."""
+    momentum: float = 0.9
+    """SGD momentum (paper: 0.9); unused by Adam."""
+    lr_step: int = 10_000
+    """Multiply the learning rate by ``lr_gamma`` every this many gradient steps (paper: 10,000)."""
+    lr_gamma: float = 0.1
+    """See ``lr_step`` (paper: 0.1)."""
+    loss: str = "caffe_l2"
+    """"caffe_l2": Caffe's EuclideanLoss, 1/(2N) sum of squares (the paper's); "l2": the mean
+    squared error; "smooth_l1": Huber."""
+    target_update: int = 0
+    """Hard-copy the online network into a target network every this many gradient steps;
+    0 = no target network: the target uses the current weights, detached (Algorithm 1)."""
+    double_dqn: bool = False
+    """Double DQN targets (needs ``target_update`` > 0)."""
+    prioritized: bool = False
+    """Prioritised replay instead of uniform sampling."""
+    eps_init: float = 1.0
+    """Initial epsilon of epsilon-greedy exploration."""
+    eps_end: float = 0.1
+    """Final epsilon."""
+    eps_steps: int = 10_000
+    """Steps over which epsilon anneals linearly from ``eps_init`` to ``eps_end``."""
+    grad_clip: float = 0.0
+    """Clip the gradient norm to this; 0 = no clipping."""
+    eval_states: int = 64
+    """Size of the fixed evaluation state set whose mean Q-values are logged (Fig. 5)."""
+    q_every: int = 300
+    """Log the evaluation set's mean Q-value per command every this many iterations (paper: 300)."""
+    test_every: int = 1_000
+    """Run greedy test episodes every this many iterations (paper: 1,000)."""
+    test_episodes: int = 5
+    """Greedy test episodes per test (paper: 5)."""
+    test_max_steps: int = 300
+    """Test episodes are cut off here, so that a good policy does not stall training."""
+    checkpoint_every: int = 300
+    """Write a resumable checkpoint every this many iterations (paper: 300)."""
+    env: dict = field(default_factory=dict)
+    """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
+
+    def __post_init__(self):
+        _check_choice("optimizer", self.optimizer, ("sgd", "adam"))
+        _check_choice("loss", self.loss, ("caffe_l2", "l2", "smooth_l1"))
+        if self.double_dqn and self.target_update <= 0:
+            raise ValueError("DQNConfig: double_dqn needs a target network (target_update > 0)")
+        if len(self.hidden) != 3:
+            raise ValueError(f"DQNConfig.hidden: the control network has three hidden layers, got {self.hidden}")
+        for name in ("iterations", "batch_size", "buffer_size", "q_every", "test_every", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
+
+    def replace(self, **overrides: Any) -> "DQNConfig":
+        """A copy with ``overrides``; an unknown field is an error naming it."""
+        known = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ValueError(f"unknown DQN option(s) {unknown}; known: {sorted(known)}")
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"DQNConfig.{name} must be one of {choices}, got {value!r}")
+
+
+PRESETS: dict[str, DQNConfig] = {
+    # Table 1 of the paper, exactly.
+    "paper": DQNConfig(),
+    # Best found here; see README "Results" for the measured effect of each change.
+    "tuned": DQNConfig(
+        optimizer="adam",
+        lr=1e-4,
+        loss="smooth_l1",
+        target_update=500,
+        double_dqn=True,
+        lr_step=1_000_000,
+        eps_steps=5_000,
+        eps_end=0.05,
+        learning_starts=500,
+        grad_clip=10.0,
+        env={"start": "route"},
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> DQNConfig:
+    """A named preset with ``overrides``; unknown names and fields are errors."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets: {sorted(PRESETS)}")
+    return PRESETS[name].replace(**overrides)
