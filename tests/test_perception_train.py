@@ -128,3 +128,25 @@ def test_bad_inputs_are_named(change, match):
     frames, labels, episodes = change(*corridor_frames(n_episodes=6, per_episode=4))
     with pytest.raises(ValueError, match=match):
         train_perception(frames, labels, episodes, TrainConfig(progress=False, model=SMALL))
+
+
+def test_train_perception_cli_entry_on_a_tiny_recording(tmp_path):
+    import argparse
+
+    from torchrl_explore.envs.corridor_env import EnvConfig
+    from torchrl_explore.perception.cli import add_train_perception_arguments, train_perception_main
+    from torchrl_explore.teleop.session import run_teleop
+
+    data = tmp_path / "tiny.mcap"
+    run_teleop("straight_corridor", steps=30, out=data, seed=0, progress=False,
+               env=EnvConfig(start="route", max_episode_steps=10))
+    parser = argparse.ArgumentParser()
+    add_train_perception_arguments(parser)
+    args = parser.parse_args(["--data", str(data), "--out", str(tmp_path / "p.pt"), "--epochs", "1", "--no-progress"])
+    summary = train_perception_main(args)
+    assert summary["frames"] == 30 and summary["episodes"] >= 3 and summary["epochs"] == 1
+    info = read_checkpoint(tmp_path / "p.pt")["info"]
+    assert info["data"] == [str(data)] and info["worlds"] == ["straight_corridor"]
+    assert info["val_accuracy"] == summary["val_accuracy"]
+    assert (tmp_path / "p_training.png").read_bytes()[:4] == b"\x89PNG"
+    assert load_checkpoint(tmp_path / "p.pt").config == PerceptionConfig()
