@@ -39,10 +39,13 @@ from .perception.model import PerceptionConfig, PerceptionNet, preprocess_depth
 __all__ = ["DepthPreprocess", "PerceptionTransform", "make_perception_transform"]
 
 
-def _check_trailing_shape(who: str, key, shape: torch.Size, expected: tuple[int, ...], hint: str) -> None:
+def _check_trailing_shape(who: str, keys, shape: torch.Size, expected: tuple[int, ...], hint: str) -> None:
+    """Raise naming the transform, its key(s), the expected and the actual shape."""
     if tuple(shape[-len(expected):]) != expected or len(shape) < len(expected):
+        keys = [keys] if isinstance(keys, (str, tuple)) else list(keys)
+        named = f"'{keys[0]}'" if len(keys) == 1 else f"each of {keys}"
         raise ValueError(
-            f"{who}: '{key}' must have shape (..., {', '.join(map(str, expected))}){hint}, "
+            f"{who}: {named} must have shape (..., {', '.join(map(str, expected))}){hint}, "
             f"got {tuple(shape)}"
         )
 
