@@ -34,6 +34,31 @@ def _demo(args) -> None:
     demo_drive(args.world, args.out, steps=args.steps, seed=args.seed)
 
 
+def _evaluate(args) -> None:
+    import json
+
+    from .control.evaluation import evaluate_policy
+    from .fileio import write_text
+
+    report = evaluate_policy(args.policy, args.world, args.episodes, args.max_steps, args.seed, args.start)
+    for i, ep in enumerate(report["episodes"]):
+        print(f"episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
+              f"distance {ep['distance']:.2f} m, laps {ep['laps']}")
+    survived = sum(ep["cause"] == "time_limit" for ep in report["episodes"])
+    print(f"{report['world']}: mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
+          f"{survived}/{len(report['episodes'])} survived {args.max_steps} steps")
+    if args.json:
+        write_text(args.json, json.dumps(report, indent=2))
+        print(f"wrote {args.json}")
+
+
+def _plot(args) -> None:
+    from .plots import plot_run
+
+    for path in plot_run(args.run_dir):
+        print(f"wrote {path}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-explore", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -51,18 +76,31 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="out/demo", help="folder for trajectory.png and summary.json")
     demo.set_defaults(func=_demo)
+
+    ev = sub.add_parser("evaluate", help="run greedy episodes of a policy file in a world")
+    ev.add_argument("--policy", required=True, help="policy.pt of a run, or data/policies/<world>.pt")
+    ev.add_argument("--world", required=True, help="built-in name or world file path")
+    ev.add_argument("--episodes", type=int, default=5)
+    ev.add_argument("--max-steps", type=int, default=1000, help="an episode that lasts this long survived")
+    ev.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i")
+    ev.add_argument("--start", choices=("fixed", "jitter", "route"), default="jitter",
+                    help="start poses: the world's own, jittered (default), or anywhere on the route")
+    ev.add_argument("--json", help="write the per-episode report here")
+    ev.set_defaults(func=_evaluate)
+
+    plot = sub.add_parser("plot", help="write a run folder's PNG plots")
+    plot.add_argument("run_dir")
+    plot.set_defaults(func=_plot)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``torchrl-explore`` console script."""
-    from .worlds import WorldError
-
     args = build_parser().parse_args(argv)
     func: Callable = args.func
     try:
         func(args)
-    except (WorldError, FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError) as exc:  # WorldError, CheckpointError, ... are ValueErrors
         print(f"torchrl-explore: error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -83,3 +83,59 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)
+
+
+def plot_run(run_dir: str | os.PathLike) -> list[str]:
+    """Write the run's PNG plots (the layout of the paper's Figs. 4-6, plus trajectories).
+
+    ``loss.png`` (batch loss per iteration, Fig. 4), ``q_values.png`` (mean Q of the fixed state
+    set per command, Fig. 5), ``test_scores.png`` (greedy test episodes, Fig. 6) and
+    ``trajectories.png`` (the newest test episodes over the world map). Returns the paths.
+    """
+    from pathlib import Path
+
+    from .control.run_folder import load_tests, read_metrics
+    from .worlds import load_world
+
+    run = Path(run_dir)
+    metrics = read_metrics(run)
+    if not metrics:
+        raise FileNotFoundError(f"{run} has no metrics to plot (metrics/scalars/ is empty or missing)")
+    written = []
+
+    def figure(name: str, title: str, xlabel: str, ylabel: str, series: list[tuple[str, str]]):
+        present = [(key, label) for key, label in series if key in metrics]
+        if not present:
+            return
+        fig = Figure(figsize=(7, 3.6))
+        ax = fig.add_subplot()
+        for key, label in present:
+            steps, values = metrics[key]
+            ax.plot(steps, values, lw=0.8 if len(steps) > 200 else 1.5, marker=None if len(steps) > 50 else "o",
+                    label=label)
+        ax.set_title(title)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if len(present) > 1:
+            ax.legend()
+        fig.tight_layout()
+        save_figure(fig, run / name)
+        written.append(str(run / name))
+
+    figure("loss.png", "Batch loss (cf. Fig. 4)", "iteration", "loss", [("train/loss", "loss")])
+    figure("q_values.png", "Mean Q-value of the evaluation states (cf. Fig. 5)", "iteration", "Q",
+           [("eval/q_left", "left"), ("eval/q_forward", "forward"), ("eval/q_right", "right")])
+    figure("test_scores.png", "Greedy test episodes, mean score (cf. Fig. 6)", "iteration", "score",
+           [("eval/test_score", "mean score")])
+    tests = load_tests(run)
+    if tests:
+        world = load_world(run / "world.json")
+        last = tests[-1]
+        episodes = last["episodes"]
+        fig = world_figure(world, [e["trajectory"] for e in episodes],
+                           [f"score {e['score']:.0f}, {e['steps']} steps, {e['cause']}" for e in episodes],
+                           title=f"{world.name}: test episodes at iteration {last['iteration']}")
+        save_figure(fig, run / "trajectories.png")
+        written.append(str(run / "trajectories.png"))
+    return written

@@ -117,7 +117,19 @@ def load_checkpoint(path: str | os.PathLike) -> PerceptionNet:
         CheckpointError: naming the file and the mismatch (bad config, missing / unexpected /
             mis-shaped tensors) instead of a raw ``load_state_dict`` traceback.
     """
-    checkpoint = read_checkpoint(path)
+    return model_from_checkpoint(read_checkpoint(path), path)
+
+
+def model_from_checkpoint(checkpoint: dict, path: str | os.PathLike) -> PerceptionNet:
+    """The network of an already read checkpoint dict (e.g. one embedded in a policy file).
+
+    Args:
+        checkpoint: the dict :func:`read_checkpoint` returns.
+        path: the file it came from, for error messages.
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`.
+    """
     try:
         config = PerceptionConfig.from_dict(checkpoint["config"])
     except (KeyError, TypeError, ValueError) as e:

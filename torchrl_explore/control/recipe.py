@@ -1,0 +1,79 @@
+"""The command line every recipe shares: ``python recipes/<world>.py [options]``.
+
+Each recipe fixes its world and default preset; the options are the same for all, and an
+unknown one is an error (argparse), as is an unknown ``--set`` field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .config import PRESETS, DQNConfig, preset
+from .trainer import TrainResult, train
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    """``["lr=1e-4", "hidden=[128,64,32]"]`` -> typed DQNConfig overrides (values are JSON)."""
+    fields = DQNConfig.__dataclass_fields__
+    overrides = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep:
+            raise ValueError(f"--set expects KEY=VALUE, got {pair!r}")
+        if key not in fields:
+            raise ValueError(f"--set: unknown DQN option {key!r}; known: {sorted(fields)}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw  # a bare string such as optimizer=adam
+        overrides[key] = tuple(value) if isinstance(value, list) else value
+    return overrides
+
+
+def build_parser(world: str, default_preset: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=default_preset,
+                        help=f"DQN settings (default: {default_preset})")
+    parser.add_argument("--iterations", type=int, help="training iterations (default: the preset's)")
+    parser.add_argument("--out", help=f"run folder (default: runs/{world}-<preset>-seed<seed>)")
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
+    parser.add_argument("--world", default=world, help=f"built-in world or world file (default: {world})")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="torch device of the networks")
+    parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
+    parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
+    parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
+    parser.add_argument("--no-plots", action="store_true", help="skip writing the PNG plots")
+    return parser
+
+
+def main(world: str, default_preset: str, description: str, argv: list[str] | None = None) -> TrainResult:
+    """Parse a recipe's options, train, plot; exits with a one-line error on bad input."""
+    parser = build_parser(world, default_preset, description)
+    args = parser.parse_args(argv)
+    try:
+        if args.resume:
+            result = train(None, None, args.resume, resume=True, device=args.device, logger=args.logger,
+                           iterations=args.iterations)
+        else:
+            overrides = parse_overrides(args.set)
+            if args.iterations is not None:
+                overrides["iterations"] = args.iterations
+            if args.prioritized:
+                overrides["prioritized"] = True
+            config = preset(args.preset, **overrides)
+            out = args.out or f"runs/{Path(args.world).stem}-{args.preset}-seed{args.seed}"
+            result = train(config, args.world, out, seed=args.seed, perception=args.perception,
+                           device=args.device, logger=args.logger)
+    except (ValueError, FileNotFoundError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    if not args.no_plots:
+        from ..plots import plot_run
+
+        for path in plot_run(result.run_dir):
+            print(f"wrote {path}")
+    return result

@@ -1,0 +1,211 @@
+"""The run folder: config, metrics, resumable checkpoints and the policy file.
+
+    RUN/config.json                  resolved DQN config, world (its JSON copied), seed, versions
+    RUN/metrics/scalars/*/*.csv      TorchRL CSV logger output (step,value rows)
+    RUN/checkpoints/latest           name of the newest complete checkpoint
+    RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env) + replay/
+    RUN/policy.pt                    what ``torchrl-explore evaluate`` loads
+    RUN/*.png                        plots (``torchrl-explore plot RUN``)
+
+Checkpoints are written into a fresh folder and only then named in ``latest`` (atomically), so a
+run killed mid-checkpoint resumes from the previous one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+from pathlib import Path
+
+import torch
+
+from .. import __version__
+from ..fileio import atomic_path, write_text
+from ..perception.checkpoint import SHIPPED_PERCEPTION, model_from_checkpoint, read_checkpoint
+from ..worlds import World
+from .config import DQNConfig
+from .network import ControlNet, make_actor
+
+POLICY_FORMAT = "torchrl_explore.policy"
+POLICY_VERSION = 1
+
+
+class RunFolderError(ValueError):
+    """A run folder or policy file that cannot be used; the message names the path and why."""
+
+
+def create(out: Path, config: DQNConfig, world: World, seed: int, perception) -> None:
+    """Start a run folder; refuses one that already holds a run (use resume instead)."""
+    if (out / "config.json").exists():
+        raise RunFolderError(f"{out} already holds a run; pass --resume {out} to continue it, or another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "world.json", json.dumps(world.to_dict(), indent=1))
+    meta = {
+        "dqn": config.to_dict(),
+        "world": world.name,
+        "world_file": str((out / "world.json").resolve()),
+        "seed": seed,
+        "perception": str(perception) if perception is not None else None,
+        "versions": _versions(),
+    }
+    write_text(out / "config.json", json.dumps(meta, indent=2))
+
+
+def read_config(out: Path) -> dict:
+    path = out / "config.json"
+    if not path.exists():
+        raise RunFolderError(f"{out} is not a run folder (no config.json)")
+    meta = json.loads(path.read_text())
+    meta["dqn"]["hidden"] = tuple(meta["dqn"]["hidden"])
+    return meta
+
+
+def _versions() -> dict:
+    import tensordict
+    import torchrl
+
+    return {"torchrl_explore": __version__, "torch": str(torch.__version__), "torchrl": torchrl.__version__,
+            "tensordict": tensordict.__version__, "python": platform.python_version()}
+
+
+# -- checkpoints ----------------------------------------------------------------------------------
+def save_checkpoint(out: Path, state: dict, *, actor, loss_module, optimizer, scheduler, greedy, buffer, env) -> Path:
+    """Write everything needed to continue bit for bit; returns the checkpoint folder."""
+    root = out / "checkpoints"
+    folder = root / f"it_{state['iteration']:06d}"
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    env_state = env.get_state()
+    env_state["physics"] = torch.frombuffer(bytearray(env_state["physics"]), dtype=torch.uint8)
+    payload = {
+        "state": state,
+        "actor": actor.state_dict(),
+        "loss": loss_module.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "greedy": greedy.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "env": env_state,
+    }
+    torch.save(payload, folder / "state.pt")
+    buffer.dumps(folder / "replay")
+    write_text(root / "latest", folder.name)
+    for old in root.glob("it_*"):
+        if old.name != folder.name:
+            shutil.rmtree(old, ignore_errors=True)
+    return folder
+
+
+def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, greedy, buffer, env) -> dict:
+    """Restore the newest checkpoint into the given objects; returns the loop's state dict.
+
+    The env's running episode is restored on its next reset (the collector's first), and the
+    torch RNG state is set last, so the collector continues with the draws it would have made.
+    """
+    latest = out / "checkpoints" / "latest"
+    if not latest.exists():
+        raise RunFolderError(f"{out} has no checkpoint to resume from")
+    folder = out / "checkpoints" / latest.read_text().strip()
+    try:
+        payload = torch.load(folder / "state.pt", map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RunFolderError(f"{folder / 'state.pt'} cannot be read: {str(e).splitlines()[0][:200]}") from e
+    actor.load_state_dict(payload["actor"])
+    loss_module.load_state_dict(payload["loss"])
+    optimizer.load_state_dict(payload["optimizer"])
+    scheduler.load_state_dict(payload["scheduler"])
+    greedy.load_state_dict(payload["greedy"])
+    buffer.loads(folder / "replay")
+    env_state = payload["env"]
+    env_state["physics"] = env_state["physics"].numpy().tobytes()
+    env.restore_on_next_reset(env_state)
+    torch.set_rng_state(payload["torch_rng"])
+    return payload["state"]
+
+
+def truncate_metrics(out: Path, iteration: int) -> None:
+    """Drop metric rows logged after ``iteration`` (a killed run logged past its last checkpoint)."""
+    for csv in (out / "metrics" / "scalars").rglob("*.csv"):
+        rows = csv.read_text().splitlines()
+        kept = [r for r in rows if r and int(float(r.split(",")[0])) <= iteration]
+        if len(kept) != len(rows):
+            write_text(csv, "".join(f"{r}\n" for r in kept))
+
+
+def read_metrics(out: Path) -> dict[str, tuple[list[int], list[float]]]:
+    """Every logged metric as (steps, values), keyed by name (e.g. "train/loss")."""
+    root = out / "metrics" / "scalars"
+    metrics = {}
+    for csv in sorted(root.rglob("*.csv")):
+        steps, values = [], []
+        for row in csv.read_text().splitlines():
+            if row:
+                s, v = row.split(",")
+                steps.append(int(float(s)))
+                values.append(float(v))
+        metrics[csv.relative_to(root).with_suffix("").as_posix()] = (steps, values)
+    return metrics
+
+
+def load_tests(out: Path) -> list[dict]:
+    """The test episodes (with trajectories) kept in the newest checkpoint."""
+    latest = out / "checkpoints" / "latest"
+    if not latest.exists():
+        return []
+    payload = torch.load(out / "checkpoints" / latest.read_text().strip() / "state.pt",
+                         map_location="cpu", weights_only=True)
+    return payload["state"]["tests"]
+
+
+# -- the policy file ------------------------------------------------------------------------------
+def save_policy(out: Path, actor, config: DQNConfig, perception, world: World, half: bool = False,
+                path: Path | None = None) -> Path:
+    """Write a self-contained policy: control weights, their config, the perception checkpoint."""
+    net: ControlNet = actor.module[0].module
+    weights = {k: (v.half() if half else v).detach().cpu() for k, v in net.state_dict().items()}
+    payload = {
+        "format": POLICY_FORMAT,
+        "version": POLICY_VERSION,
+        "hidden": list(net.hidden),
+        "control": weights,
+        "perception": read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION),
+        "world": world.name,
+        "dqn": config.to_dict(),
+        "versions": _versions(),
+    }
+    path = path or out / "policy.pt"
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return path
+
+
+def load_policy(path: str | os.PathLike):
+    """(perception Compose, greedy Q-value actor, metadata) of a policy file.
+
+    Raises:
+        RunFolderError: the file is missing, unreadable, not a policy, or its weights do not fit.
+    """
+    from ..transforms import make_perception_transform
+
+    path = Path(path)
+    if not path.is_file():
+        raise RunFolderError(f"policy file {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RunFolderError(f"{path} is not a readable policy file: {str(e).splitlines()[0][:200]}") from e
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        raise RunFolderError(f"{path} is not a torchrl_explore policy (no format={POLICY_FORMAT!r})")
+    actor = make_actor(tuple(payload["hidden"]))
+    net: ControlNet = actor.module[0].module
+    try:
+        net.load_state_dict({k: v.float() for k, v in payload["control"].items()})
+    except RuntimeError as e:
+        raise RunFolderError(f"{path}: control weights do not fit hidden sizes {payload['hidden']}: "
+                             f"{str(e).splitlines()[0][:200]}") from e
+    perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
+    meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
+    return perception, actor.eval(), meta

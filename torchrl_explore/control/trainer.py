@@ -1,0 +1,221 @@
+"""The DQN pipeline: TorchRL collector -> replay buffer -> DQNLoss, with the paper's evaluation.
+
+One iteration is one environment step and (once the buffer holds ``learning_starts``
+transitions) one gradient step, as in the paper. Every ``q_every`` iterations the mean Q-values
+of a fixed state set are logged (Fig. 5), every ``test_every`` iterations greedy test episodes
+run (Fig. 6), and every ``checkpoint_every`` iterations a checkpoint is written from which
+``resume`` continues bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import optim
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs import TransformedEnv
+from torchrl.record.loggers import get_logger
+from tqdm import tqdm
+
+from ..envs import CorridorEnv, make_gym_env
+from ..transforms import make_perception_transform
+from ..worlds import load_world
+from . import run_folder
+from .config import DQNConfig
+from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
+from .loss import loss_value, make_loss
+from .network import make_actor, make_exploration_policy
+
+COMMANDS = ("left", "forward", "right")
+
+
+@dataclass
+class TrainResult:
+    """What a finished (or resumed-and-finished) run reports."""
+
+    run_dir: Path
+    iterations: int
+    last_test_mean_score: float | None
+    seconds: float
+
+
+def make_train_env(world, perception, env_overrides: dict, device="cpu") -> TransformedEnv:
+    """GymEnv of the world with the frozen perception Compose; the raw depth is dropped."""
+    base = make_gym_env(world, device=device, **env_overrides)
+    return TransformedEnv(base, make_perception_transform(perception, del_keys=True))
+
+
+def train(
+    config: DQNConfig,
+    world: str | os.PathLike | None,
+    out: str | os.PathLike,
+    seed: int = 0,
+    perception: str | os.PathLike | None = None,
+    resume: bool = False,
+    device: str = "cpu",
+    logger: str = "csv",
+    progress: bool = True,
+    iterations: int | None = None,
+    on_iteration: Callable[[int], None] | None = None,
+) -> TrainResult:
+    """Train the control network on ``world``; ``out`` is the run folder.
+
+    Args:
+        config: DQN settings (a preset, possibly with overrides).
+        world: built-in world name or world file (ignored with ``resume``: the run's own).
+        out: run folder; created, or (``resume=True``) continued from its last checkpoint.
+        seed: seeds torch, the env and the evaluation sets.
+        perception: perception checkpoint; ``None`` = the shipped weights.
+        resume: continue the run in ``out`` from its last checkpoint.
+        device: torch device of the networks.
+        logger: "csv" or "tensorboard" (TorchRL loggers).
+        progress: show a progress bar.
+        iterations: with ``resume``, a new total to train to (default: the run's own).
+        on_iteration: called with the iteration number at the end of each iteration.
+    """
+    start_time = time.perf_counter()
+    out = Path(out)
+    if resume:
+        saved = run_folder.read_config(out)
+        config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
+        if iterations is not None:
+            config = config.replace(iterations=iterations)
+        world_obj = load_world(saved["world_file"])
+    else:
+        world_obj = load_world(world)
+        run_folder.create(out, config, world_obj, seed, perception)
+    perception_path = str(perception) if perception is not None else None
+    torch.manual_seed(seed)
+
+    # Env, transforms, model, exploration.
+    env = make_train_env(world_obj, perception_path, config.env, device)
+    env.set_seed(seed)
+    actor = make_actor(config.hidden).to(device)
+    policy, greedy = make_exploration_policy(actor, config)
+
+    # Replay buffer, loss, optimiser, schedule.
+    sampler = (PrioritizedSampler(config.buffer_size, alpha=0.6, beta=0.4) if config.prioritized
+               else RandomSampler())
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(config.buffer_size, device=device),
+                                    sampler=sampler, batch_size=config.batch_size)
+    loss_module, target_updater = make_loss(actor, config)
+    optimizer = (optim.SGD(loss_module.parameters(), lr=config.lr, momentum=config.momentum)
+                 if config.optimizer == "sgd" else optim.Adam(loss_module.parameters(), lr=config.lr))
+    scheduler = optim.lr_scheduler.StepLR(optimizer, step_size=config.lr_step, gamma=config.lr_gamma)
+
+    # Evaluation: a separate plain env, the greedy policy, the fixed state set.
+    test_env = CorridorEnv(world_obj, **{**config.env, "start": "jitter"})
+    greedy_policy = GreedyPolicy(make_perception_transform(perception_path), actor)
+    eval_states = collect_eval_states(test_env, greedy_policy, config.eval_states, seed)
+
+    state = {"iteration": 0, "episode_return": 0.0, "episode_steps": 0, "tests": []}
+    if resume:
+        state = run_folder.load_checkpoint(
+            out, actor=actor, loss_module=loss_module, optimizer=optimizer, scheduler=scheduler,
+            greedy=greedy, buffer=buffer, env=_corridor(env),
+        )
+        eval_states = state.pop("eval_states")
+    run_folder.truncate_metrics(out, state["iteration"])  # drop rows logged after that checkpoint
+    log = get_logger(logger, logger_name=str(out), experiment_name="metrics")
+
+    # total_frames=-1: the loop stops itself, so the collector never closes the env before the
+    # final checkpoint has saved its episode.
+    collector = Collector(
+        env, policy, frames_per_batch=1, total_frames=-1, device=device,
+        init_random_frames=max(config.learning_starts - state["iteration"], 0),
+        auto_register_policy_transforms=False,
+    )
+
+    def update(batch) -> float:
+        """One gradient step of Algorithm 1 (see control/loss.py for the target)."""
+        loss = loss_value(loss_module, batch, config)
+        optimizer.zero_grad()
+        loss.backward()
+        if config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(loss_module.parameters(), config.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        if target_updater is not None:
+            target_updater.step()
+        buffer.update_tensordict_priority(batch)  # a no-op for the uniform sampler
+        return loss.item()
+
+    bar = tqdm(total=config.iterations, initial=state["iteration"], desc=f"train {world_obj.name}",
+               unit="it", disable=not progress)
+    try:
+        for data in collector:
+            it = state["iteration"] = state["iteration"] + 1
+            buffer.extend(data.reshape(-1))
+            greedy.step(data.numel())
+            _track_episode(state, data, log, it)
+            if len(buffer) >= max(config.learning_starts, config.batch_size):
+                log.log_scalar("train/loss", update(buffer.sample()), step=it)
+                log.log_scalar("train/lr", scheduler.get_last_lr()[0], step=it)
+                collector.update_policy_weights_()
+            log.log_scalar("train/epsilon", greedy.eps.item(), step=it)
+            if it % config.q_every == 0:
+                for name, q in zip(COMMANDS, mean_q(actor, eval_states)):
+                    log.log_scalar(f"eval/q_{name}", q, step=it)
+            if it % config.test_every == 0 or it == config.iterations:
+                tests = run_test_episodes(test_env, greedy_policy, config.test_episodes,
+                                          config.test_max_steps, seed=seed * 100_003 + it)
+                _log_tests(log, tests, it)
+                state["tests"].append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
+                bar.set_postfix(test_score=f"{sum(t.score for t in tests) / len(tests):.1f}")
+            if it % config.checkpoint_every == 0 or it == config.iterations:
+                run_folder.save_checkpoint(
+                    out, state | {"eval_states": eval_states}, actor=actor, loss_module=loss_module,
+                    optimizer=optimizer, scheduler=scheduler, greedy=greedy, buffer=buffer,
+                    env=_corridor(env),
+                )
+            bar.update(1)
+            if on_iteration is not None:
+                on_iteration(it)
+            if it >= config.iterations:
+                break
+    finally:
+        bar.close()
+        collector.shutdown()
+        test_env.close()
+    run_folder.save_policy(out, actor, config, perception_path, world_obj)
+    seconds = time.perf_counter() - start_time
+    last = state["tests"][-1]["episodes"] if state["tests"] else None
+    score = sum(e["score"] for e in last) / len(last) if last else None
+    print(f"trained {world_obj.name}: {state['iteration']} iterations in {seconds:.0f} s, "
+          f"last test mean score {score if score is None else round(score, 1)}; run folder {out}")
+    return TrainResult(out, state["iteration"], score, seconds)
+
+
+def _corridor(env: TransformedEnv) -> CorridorEnv:
+    """The gymnasium CorridorEnv inside the TorchRL env (for saving and restoring its episode)."""
+    return env.base_env._env.unwrapped
+
+
+def _track_episode(state: dict, data, log, it: int) -> None:
+    state["episode_return"] += data["next", "reward"].sum().item()
+    state["episode_steps"] += 1
+    if data["next", "done"].any():
+        log.log_scalar("train/episode_score", state["episode_return"], step=it)
+        log.log_scalar("train/episode_steps", state["episode_steps"], step=it)
+        state["episode_return"], state["episode_steps"] = 0.0, 0
+
+
+def _log_tests(log, tests, it: int) -> None:
+    n = len(tests)
+    log.log_scalar("eval/test_score", sum(t.score for t in tests) / n, step=it)
+    log.log_scalar("eval/test_steps", sum(t.steps for t in tests) / n, step=it)
+    log.log_scalar("eval/test_distance", sum(t.distance for t in tests) / n, step=it)
+    log.log_scalar("eval/test_laps", sum(t.laps for t in tests) / n, step=it)
+    scores = [t.score for t in tests]
+    mean = sum(scores) / n
+    log.log_scalar("eval/test_score_std", math.sqrt(sum((s - mean) ** 2 for s in scores) / n), step=it)
+
+
+__all__ = ["TrainResult", "make_train_env", "train"]
