@@ -235,7 +235,7 @@ def train_perception(
     """
     _check_inputs(frames, labels, episodes, config.model)
     train_idx, val_idx = split_by_episode(episodes, config.val_fraction, config.seed)
-    train_frames, train_labels = frames[train_idx], labels[train_idx]
+    train_labels = labels[train_idx]  # frames are indexed per batch: no copy of the whole set
     val_frames, val_labels = frames[val_idx], labels[val_idx]
     device = torch.device(config.device)
 
@@ -258,7 +258,7 @@ def train_perception(
             model.train()
             loss_sum, correct = 0.0, 0
             for batch in torch.randperm(len(train_idx), generator=g).split(config.batch_size):
-                depth, y = augment(train_frames[batch], train_labels[batch], config, g)
+                depth, y = augment(frames[train_idx[batch]], train_labels[batch], config, g)
                 logits = model(preprocess_depth(depth.to(device), config.model))
                 loss = criterion(logits, y.to(device))
                 optimizer.zero_grad()
