@@ -102,8 +102,9 @@ def save_checkpoint(out: Path, state: dict, *, actor, loss_module, optimizer, sc
 def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, greedy, buffer, env) -> dict:
     """Restore the newest checkpoint into the given objects; returns the loop's state dict.
 
-    The env's running episode is restored on its next reset (the collector's first), and the
-    torch RNG state is set last, so the collector continues with the draws it would have made.
+    The env's running episode is restored on its next reset (the collector's first). The torch
+    RNG state comes back under ``"torch_rng"``: set it once the collector is built, so that the
+    collector continues with the draws it would have made.
     """
     latest = out / "checkpoints" / "latest"
     if not latest.exists():
@@ -122,8 +123,7 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     env_state = payload["env"]
     env_state["physics"] = env_state["physics"].numpy().tobytes()
     env.restore_on_next_reset(env_state)
-    torch.set_rng_state(payload["torch_rng"])
-    return payload["state"]
+    return payload["state"] | {"torch_rng": payload["torch_rng"]}
 
 
 def truncate_metrics(out: Path, iteration: int) -> None:

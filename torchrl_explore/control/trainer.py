@@ -44,6 +44,8 @@ class TrainResult:
     iterations: int
     last_test_mean_score: float | None
     seconds: float
+    timings: dict[str, float]
+    """Seconds spent collecting, sampling, updating, evaluating and checkpointing (this session)."""
 
 
 def make_train_env(world, perception, env_overrides: dict, device="cpu") -> TransformedEnv:
@@ -122,6 +124,7 @@ def train(
             greedy=greedy, buffer=buffer, env=_corridor(env),
         )
         eval_states = state.pop("eval_states")
+        rng = state.pop("torch_rng")
     run_folder.truncate_metrics(out, state["iteration"])  # drop rows logged after that checkpoint
     log = get_logger(logger, logger_name=str(out), experiment_name="metrics")
 
@@ -132,6 +135,17 @@ def train(
         init_random_frames=max(config.learning_starts - state["iteration"], 0),
         auto_register_policy_transforms=False,
     )
+    if resume:
+        torch.set_rng_state(rng)  # after building the collector, which draws while it sets up
+
+    timings = dict.fromkeys(("collect", "sample", "update", "evaluate", "checkpoint"), 0.0)
+    clock = [time.perf_counter()]
+
+    def lap(part: str) -> None:
+        """Charge the time since the last lap to ``part`` (the time/* metrics and the bench)."""
+        now = time.perf_counter()
+        timings[part] += now - clock[0]
+        clock[0] = now
 
     def update(batch) -> float:
         """One gradient step of Algorithm 1 (see control/loss.py for the target)."""
@@ -150,15 +164,20 @@ def train(
     bar = tqdm(total=config.iterations, initial=state["iteration"], desc=f"train {world_obj.name}",
                unit="it", disable=not progress)
     try:
+        clock[0] = time.perf_counter()
         for data in collector:
             it = state["iteration"] = state["iteration"] + 1
             buffer.extend(data.reshape(-1))
             greedy.step(data.numel())
             _track_episode(state, data, log, it)
+            lap("collect")
             if len(buffer) >= max(config.learning_starts, config.batch_size):
-                log.log_scalar("train/loss", update(buffer.sample()), step=it)
+                batch = buffer.sample()
+                lap("sample")
+                log.log_scalar("train/loss", update(batch), step=it)
                 log.log_scalar("train/lr", scheduler.get_last_lr()[0], step=it)
                 collector.update_policy_weights_()
+                lap("update")
             log.log_scalar("train/epsilon", greedy.eps.item(), step=it)
             if it % config.q_every == 0:
                 for name, q in zip(COMMANDS, mean_q(actor, eval_states)):
@@ -169,12 +188,16 @@ def train(
                 _log_tests(log, tests, it)
                 state["tests"].append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
                 bar.set_postfix(test_score=f"{sum(t.score for t in tests) / len(tests):.1f}")
+            lap("evaluate")
             if it % config.checkpoint_every == 0 or it == config.iterations:
+                for part, seconds in timings.items():
+                    log.log_scalar(f"time/{part}", seconds, step=it)
                 run_folder.save_checkpoint(
                     out, state | {"eval_states": eval_states}, actor=actor, loss_module=loss_module,
                     optimizer=optimizer, scheduler=scheduler, greedy=greedy, buffer=buffer,
                     env=_corridor(env),
                 )
+                lap("checkpoint")
             bar.update(1)
             if on_iteration is not None:
                 on_iteration(it)
@@ -190,7 +213,7 @@ def train(
     score = sum(e["score"] for e in last) / len(last) if last else None
     print(f"trained {world_obj.name}: {state['iteration']} iterations in {seconds:.0f} s, "
           f"last test mean score {score if score is None else round(score, 1)}; run folder {out}")
-    return TrainResult(out, state["iteration"], score, seconds)
+    return TrainResult(out, state["iteration"], score, seconds, timings)
 
 
 def _corridor(env: TransformedEnv) -> CorridorEnv:

@@ -1,0 +1,103 @@
+"""The DQN pipeline end to end on a tiny budget: run folder, evaluate, plot, kill and resume."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import signal
+
+import pytest
+import torch
+
+from torchrl_explore.cli import main as cli_main
+from torchrl_explore.control import run_folder
+from torchrl_explore.control.config import preset
+from torchrl_explore.control.trainer import train
+from torchrl_explore.perception.checkpoint import save_checkpoint
+from torchrl_explore.perception.model import PerceptionNet
+
+TINY = dict(iterations=40, hidden=(16, 8, 8), buffer_size=64, batch_size=8, learning_starts=8, q_every=10,
+            test_every=20, test_episodes=2, test_max_steps=8, checkpoint_every=10, eval_states=4, eps_steps=40)
+
+
+@pytest.fixture(scope="module")
+def perception(tmp_path_factory):
+    """An untrained CNN: the pipeline's plumbing does not depend on what the features mean."""
+    torch.manual_seed(0)
+    return str(save_checkpoint(tmp_path_factory.mktemp("perc") / "perception.pt", PerceptionNet()))
+
+
+def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perception, write_world):
+    from conftest import box_room
+
+    run = tmp_path / "run"
+    result = train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception, progress=False)
+    assert result.iterations == 40
+    config = json.loads((run / "config.json").read_text())
+    assert config["dqn"]["gamma"] == 0.85 and config["world"] == "straight_corridor" and "torchrl" in config["versions"]
+    metrics = run_folder.read_metrics(run)
+    assert len(metrics["train/loss"][0]) == 40 - 8 + 1  # a gradient step every iteration once learning starts
+    assert metrics["eval/q_forward"][0] == [10, 20, 30, 40]
+    assert metrics["eval/test_score"][0] == [20, 40]
+    assert (run / "checkpoints" / "latest").read_text() == "it_000040"
+    assert run_folder.load_tests(run)[-1]["episodes"][0]["trajectory"]
+
+    assert cli_main(["plot", str(run)]) == 0
+    for png in ("loss.png", "q_values.png", "test_scores.png", "trajectories.png"):
+        assert (run / png).read_bytes()[:4] == b"\x89PNG"
+
+    report_path = tmp_path / "eval.json"
+    world_file = write_world(box_room(size=5.0))
+    assert cli_main(["evaluate", "--policy", str(run / "policy.pt"), "--world", str(world_file),
+                     "--episodes", "2", "--max-steps", "5", "--json", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    assert report["world"] == "room" and len(report["episodes"]) == 2
+    assert set(report["episodes"][0]) == {"score", "steps", "cause", "distance", "laps"}
+    assert report["mean_steps"] == sum(e["steps"] for e in report["episodes"]) / 2
+    assert all(e["cause"] == "time_limit" or e["steps"] <= 5 for e in report["episodes"])
+
+    with pytest.raises(run_folder.RunFolderError, match="already holds a run"):
+        train(preset("paper", **TINY), "straight_corridor", run, perception=perception, progress=False)
+
+
+def test_bad_policy_files_get_clear_errors(tmp_path):
+    bad = tmp_path / "policy.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(run_folder.RunFolderError, match="not a readable policy file"):
+        run_folder.load_policy(bad)
+    torch.save({"weights": torch.zeros(2)}, bad)
+    with pytest.raises(run_folder.RunFolderError, match="not a torchrl_explore policy"):
+        run_folder.load_policy(bad)
+
+
+def _train_and_die(run, perception, die_at):
+    def die(it):
+        if it == die_at:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    train(preset("paper", **TINY), "circular_corridor", run, seed=3, perception=perception, progress=False,
+          on_iteration=die)
+
+
+def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
+    whole = tmp_path / "whole"
+    train(preset("paper", **TINY), "circular_corridor", whole, seed=3, perception=perception, progress=False)
+
+    killed = tmp_path / "killed"
+    proc = mp.get_context("spawn").Process(target=_train_and_die, args=(killed, perception, 27))
+    proc.start()
+    proc.join(timeout=300)
+    assert proc.exitcode == -signal.SIGKILL
+    assert (killed / "checkpoints" / "latest").read_text() == "it_000020"  # killed between checkpoints
+    assert max(run_folder.read_metrics(killed)["train/loss"][0]) == 27  # it had logged past it
+
+    train(None, None, killed, resume=True, progress=False)
+    a, b = run_folder.read_metrics(whole), run_folder.read_metrics(killed)
+    assert a.keys() == b.keys()
+    for key in a:
+        if not key.startswith("time/"):  # wall-clock seconds differ between any two runs
+            assert a[key] == b[key], key
+    pa = torch.load(whole / "policy.pt", weights_only=True)["control"]
+    pb = torch.load(killed / "policy.pt", weights_only=True)["control"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
