@@ -27,15 +27,16 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--iterations", type=int, default=15_000)
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         result = train(preset(args.preset, iterations=args.iterations), args.world, os.path.join(tmp, "run"),
-                       perception=args.perception, progress=False)
+                       perception=args.perception, progress=False, threads=args.threads)
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     print(json.dumps({
         "benchmark": "train",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        "torch_threads": __import__("torch").get_num_threads(),
+        "torch_threads": args.threads,
         "world": args.world,
         "preset": args.preset,
         "iterations": result.iterations,

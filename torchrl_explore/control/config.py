@@ -15,8 +15,9 @@ from typing import Any
 class DQNConfig:
     """Control network, DQN and evaluation schedule."""
 
-    hidden: tuple[int, ...] = (256, 128, 64)
-    """Sizes of the control network's three fully connected hidden layers."""
+    hidden: tuple[int, ...] = (128, 64, 32)
+    """Sizes of the control network's three fully connected hidden layers. The paper gives three
+    layers; these sizes keep one gradient step under 10 ms on one CPU core (bench_train.py)."""
     iterations: int = 15_000
     """Environment steps of training; one gradient step each once learning starts (paper: 15,000)."""
     batch_size: int = 32

@@ -44,6 +44,7 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--device", default="cpu", help="torch device of the networks")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1; see README, Speed)")
     parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
@@ -58,7 +59,7 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
     try:
         if args.resume:
             result = train(None, None, args.resume, resume=True, device=args.device, logger=args.logger,
-                           iterations=args.iterations)
+                           iterations=args.iterations, threads=args.threads)
         else:
             overrides = parse_overrides(args.set)
             if args.iterations is not None:
@@ -68,7 +69,7 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
             config = preset(args.preset, **overrides)
             out = args.out or f"runs/{Path(args.world).stem}-{args.preset}-seed{args.seed}"
             result = train(config, args.world, out, seed=args.seed, perception=args.perception,
-                           device=args.device, logger=args.logger)
+                           device=args.device, logger=args.logger, threads=args.threads)
     except (ValueError, FileNotFoundError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
     if not args.no_plots:

@@ -3,7 +3,8 @@
     RUN/config.json                  resolved DQN config, world (its JSON copied), seed, versions
     RUN/metrics/scalars/*/*.csv      TorchRL CSV logger output (step,value rows)
     RUN/checkpoints/latest           name of the newest complete checkpoint
-    RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env) + replay/
+    RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env, replay record)
+    RUN/replay/delta_*.pt            replay transitions, saved incrementally (replay_checkpoint.py)
     RUN/policy.pt                    what ``torchrl-explore evaluate`` loads
     RUN/*.png                        plots (``torchrl-explore plot RUN``)
 
@@ -27,6 +28,7 @@ from ..perception.checkpoint import SHIPPED_PERCEPTION, model_from_checkpoint, r
 from ..worlds import World
 from .config import DQNConfig
 from .network import ControlNet, make_actor
+from .replay_checkpoint import ReplayDeltas
 
 POLICY_FORMAT = "torchrl_explore.policy"
 POLICY_VERSION = 1
@@ -71,17 +73,27 @@ def _versions() -> dict:
 
 
 # -- checkpoints ----------------------------------------------------------------------------------
-def save_checkpoint(out: Path, state: dict, *, actor, loss_module, optimizer, scheduler, greedy, buffer, env) -> Path:
-    """Write everything needed to continue bit for bit; returns the checkpoint folder."""
+def save_checkpoint(out: Path, state: dict, eval_states: torch.Tensor, *, actor, loss_module, optimizer, scheduler,
+                    greedy, buffer, env) -> Path:
+    """Write everything needed to continue bit for bit; returns the checkpoint folder.
+
+    ``state`` is the training loop's own state; its ``"replay_saved"`` entry (the buffer's write
+    count at the previous checkpoint) is updated here.
+    """
     root = out / "checkpoints"
     folder = root / f"it_{state['iteration']:06d}"
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
+    deltas = ReplayDeltas(out / "replay")
+    replay = deltas.save(buffer, since=state.get("replay_saved", 0))
+    state["replay_saved"] = replay["write_count"]
     env_state = env.get_state()
     env_state["physics"] = torch.frombuffer(bytearray(env_state["physics"]), dtype=torch.uint8)
     payload = {
         "state": state,
+        "eval_states": eval_states,
+        "replay": replay,
         "actor": actor.state_dict(),
         "loss": loss_module.state_dict(),
         "optimizer": optimizer.state_dict(),
@@ -90,12 +102,13 @@ def save_checkpoint(out: Path, state: dict, *, actor, loss_module, optimizer, sc
         "torch_rng": torch.get_rng_state(),
         "env": env_state,
     }
-    torch.save(payload, folder / "state.pt")
-    buffer.dumps(folder / "replay")
+    with atomic_path(folder / "state.pt") as tmp:
+        torch.save(payload, tmp)
     write_text(root / "latest", folder.name)
     for old in root.glob("it_*"):
         if old.name != folder.name:
             shutil.rmtree(old, ignore_errors=True)
+    deltas.prune(keep=replay["deltas"])
     return folder
 
 
@@ -119,11 +132,11 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     optimizer.load_state_dict(payload["optimizer"])
     scheduler.load_state_dict(payload["scheduler"])
     greedy.load_state_dict(payload["greedy"])
-    buffer.loads(folder / "replay")
+    ReplayDeltas(out / "replay").load(buffer, payload["replay"])
     env_state = payload["env"]
     env_state["physics"] = env_state["physics"].numpy().tobytes()
     env.restore_on_next_reset(env_state)
-    return payload["state"] | {"torch_rng": payload["torch_rng"]}
+    return payload["state"] | {"torch_rng": payload["torch_rng"], "eval_states": payload["eval_states"]}
 
 
 def truncate_metrics(out: Path, iteration: int) -> None:

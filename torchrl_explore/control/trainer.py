@@ -66,6 +66,7 @@ def train(
     progress: bool = True,
     iterations: int | None = None,
     on_iteration: Callable[[int], None] | None = None,
+    threads: int = 1,
 ) -> TrainResult:
     """Train the control network on ``world``; ``out`` is the run folder.
 
@@ -81,6 +82,9 @@ def train(
         progress: show a progress bar.
         iterations: with ``resume``, a new total to train to (default: the run's own).
         on_iteration: called with the iteration number at the end of each iteration.
+        threads: torch intra-op threads. 1 by default: the env, the CNN and the update run one
+            after another, and on a small, shared CPU torch's spinning worker threads cost far
+            more than they give (measured in the README's speed section).
     """
     start_time = time.perf_counter()
     out = Path(out)
@@ -94,6 +98,7 @@ def train(
         world_obj = load_world(world)
         run_folder.create(out, config, world_obj, seed, perception)
     perception_path = str(perception) if perception is not None else None
+    torch.set_num_threads(threads)
     torch.manual_seed(seed)
 
     # Env, transforms, model, exploration.
@@ -193,7 +198,7 @@ def train(
                 for part, seconds in timings.items():
                     log.log_scalar(f"time/{part}", seconds, step=it)
                 run_folder.save_checkpoint(
-                    out, state | {"eval_states": eval_states}, actor=actor, loss_module=loss_module,
+                    out, state, eval_states, actor=actor, loss_module=loss_module,
                     optimizer=optimizer, scheduler=scheduler, greedy=greedy, buffer=buffer,
                     env=_corridor(env),
                 )
