@@ -268,12 +268,14 @@ class RecordingReader:
         self._take_metadata(scan)
         self.topic_info = {topic: (kind, scan.counts[topic]) for topic, kind in scan.topic_types().items()}
         types = scan.topic_types()
+        if frames == 0 and not scan.complete:
+            raise DatasetError(f"{self.path}: no complete frame (the file is truncated before its first "
+                               f"complete chunk)")
         for topic in (self.topics.depth, self.topics.command):
             if topic not in types:
                 raise DatasetError(f"{self.path}: no {topic} topic (topics: {', '.join(sorted(types)) or 'none'})")
         if frames == 0:
-            raise DatasetError(f"{self.path}: no complete frame" + ("" if scan.complete else
-                               " (the file ends before its first complete chunk: truncated)"))
+            raise DatasetError(f"{self.path}: no frames")
         scan.warn_if_truncated(f"read {frames} frames by a linear scan, dropped {self.dropped} incomplete "
                                f"step(s) at the end")
 
