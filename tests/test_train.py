@@ -101,3 +101,14 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     pa = torch.load(whole / "policy.pt", weights_only=True)["control"]
     pb = torch.load(killed / "policy.pt", weights_only=True)["control"]
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def test_prioritized_replay_runs_through_the_same_loop(tmp_path, perception):
+    from torchrl.data import PrioritizedSampler
+
+    from torchrl_explore.control.prioritized import make_prioritized_sampler
+
+    assert isinstance(make_prioritized_sampler(10), PrioritizedSampler)  # the buffer's priority path applies
+    run = tmp_path / "prio"
+    train(preset("paper", **TINY, prioritized=True), "straight_corridor", run, perception=perception, progress=False)
+    assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1

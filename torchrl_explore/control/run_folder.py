@@ -20,6 +20,7 @@ import platform
 import shutil
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from .. import __version__
@@ -100,6 +101,7 @@ def save_checkpoint(out: Path, state: dict, eval_states: torch.Tensor, *, actor,
         "scheduler": scheduler.state_dict(),
         "greedy": greedy.state_dict(),
         "torch_rng": torch.get_rng_state(),
+        "numpy_rng": _numpy_rng_state(),  # TorchRL's prioritised sampler draws from numpy's global RNG
         "env": env_state,
     }
     with atomic_path(folder / "state.pt") as tmp:
@@ -133,10 +135,22 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     scheduler.load_state_dict(payload["scheduler"])
     greedy.load_state_dict(payload["greedy"])
     ReplayDeltas(out / "replay").load(buffer, payload["replay"])
+    _set_numpy_rng_state(payload["numpy_rng"])
     env_state = payload["env"]
     env_state["physics"] = env_state["physics"].numpy().tobytes()
     env.restore_on_next_reset(env_state)
     return payload["state"] | {"torch_rng": payload["torch_rng"], "eval_states": payload["eval_states"]}
+
+
+def _numpy_rng_state() -> dict:
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+            "has_gauss": int(has_gauss), "cached": float(cached)}
+
+
+def _set_numpy_rng_state(state: dict) -> None:
+    np.random.set_state((state["name"], state["keys"].numpy().astype(np.uint32), state["pos"],
+                         state["has_gauss"], state["cached"]))
 
 
 def truncate_metrics(out: Path, iteration: int) -> None:

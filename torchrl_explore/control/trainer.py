@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from torch import optim
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
@@ -32,6 +32,7 @@ from .config import DQNConfig
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
 from .loss import loss_value, make_loss
 from .network import make_actor, make_exploration_policy
+from .prioritized import make_prioritized_sampler
 
 COMMANDS = ("left", "forward", "right")
 
@@ -108,8 +109,7 @@ def train(
     policy, greedy = make_exploration_policy(actor, config)
 
     # Replay buffer, loss, optimiser, schedule.
-    sampler = (PrioritizedSampler(config.buffer_size, alpha=0.6, beta=0.4) if config.prioritized
-               else RandomSampler())
+    sampler = make_prioritized_sampler(config.buffer_size) if config.prioritized else RandomSampler()
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(config.buffer_size, device=device),
                                     sampler=sampler, batch_size=config.batch_size)
     loss_module, target_updater = make_loss(actor, config)

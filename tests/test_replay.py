@@ -1,0 +1,71 @@
+"""Replay pieces written here: incremental checkpoints and the tensor-tree prioritised sampler."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+from torchrl_explore.control.prioritized import TensorPrioritizedSampler
+from torchrl_explore.control.replay_checkpoint import ReplayDeltas
+
+
+def _write(buffer, i):
+    buffer.extend(TensorDict({"x": torch.full((1, 3), float(i)), "next": {"y": torch.full((1, 2), -float(i))}}, [1]))
+
+
+def _buffer(capacity=50):
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=RandomSampler(), batch_size=4)
+
+
+def test_deltas_rebuild_the_ring_buffer_exactly(tmp_path):
+    live, deltas, since, record = _buffer(), ReplayDeltas(tmp_path), 0, None
+    for i in range(137):
+        _write(live, i)
+        if (i + 1) % 20 == 0:
+            record = deltas.save(live, since)
+            since = live.write_count
+            deltas.prune(record["deltas"])
+    # the newest checkpoint is at 120 writes; only the deltas covering writes 70..119 are kept
+    assert record["deltas"] == ["delta_0000060_0000080.pt", "delta_0000080_0000100.pt", "delta_0000100_0000120.pt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == record["deltas"]
+    truth = _buffer()
+    for i in range(120):
+        _write(truth, i)
+    rebuilt = _buffer()
+    deltas.load(rebuilt, record)
+    slots = torch.arange(50)
+    assert torch.equal(truth.storage[slots]["x"], rebuilt.storage[slots]["x"])
+    assert truth.writer.state_dict() == rebuilt.writer.state_dict() and len(rebuilt) == 50
+    torch.manual_seed(0)
+    a = truth.sample()
+    torch.manual_seed(0)
+    assert torch.equal(a["next", "y"], rebuilt.sample()["next", "y"])
+
+
+def test_missing_delta_is_a_clear_error(tmp_path):
+    buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
+    for i in range(30):
+        _write(buffer, i)
+    record = deltas.save(buffer, 0)
+    (tmp_path / record["deltas"][0]).unlink()
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        deltas.load(_buffer(), record)
+
+
+def test_tensor_prioritized_sampler_follows_priorities_and_round_trips():
+    sampler = TensorPrioritizedSampler(100, alpha=1.0, beta=0.4)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler, batch_size=4000)
+    buffer.extend(TensorDict({"x": torch.arange(10.0)}, [10]))
+    buffer.update_tensordict_priority(TensorDict({"index": torch.tensor([3]), "td_error": torch.tensor([10.0])}, [1]))
+    counts = torch.bincount(buffer.sample()["x"].long(), minlength=10)
+    assert counts[3] > 2000 and counts[torch.arange(10) != 3].max() < 400  # p3 = 10 of a total of 19
+    blob = io.BytesIO()
+    torch.save(sampler.state_dict(), blob)
+    blob.seek(0)
+    restored = TensorPrioritizedSampler(100, alpha=1.0, beta=0.4)
+    restored.load_state_dict(torch.load(blob, weights_only=True))
+    assert torch.equal(restored._sum_tree.values, sampler._sum_tree.values)
