@@ -112,3 +112,16 @@ def test_prioritized_replay_runs_through_the_same_loop(tmp_path, perception):
     run = tmp_path / "prio"
     train(preset("paper", **TINY, prioritized=True), "straight_corridor", run, perception=perception, progress=False)
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1
+
+
+def test_unavailable_logger_fails_before_writing(tmp_path, perception):
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("tensorboard is installed here")
+    with pytest.raises(ValueError, match="logger 'tensorboard' is not available"):
+        train(preset("paper", **TINY), "straight_corridor", tmp_path / "tb", perception=perception,
+              logger="tensorboard", progress=False)
+    assert not (tmp_path / "tb").exists()

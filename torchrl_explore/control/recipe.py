@@ -72,7 +72,9 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
                            device=args.device, logger=args.logger, threads=args.threads)
     except (ValueError, FileNotFoundError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    if not args.no_plots:
+    if args.logger != "csv":
+        print("plots are drawn from the CSV metrics; with --logger tensorboard, open TensorBoard on the run folder")
+    elif not args.no_plots:
         from ..plots import plot_run
 
         for path in plot_run(result.run_dir):

@@ -89,6 +89,7 @@ def train(
     """
     start_time = time.perf_counter()
     out = Path(out)
+    log = _make_logger(logger, out)  # first: an unavailable logger fails before anything is written
     if resume:
         saved = run_folder.read_config(out)
         config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
@@ -131,7 +132,6 @@ def train(
         eval_states = state.pop("eval_states")
         rng = state.pop("torch_rng")
     run_folder.truncate_metrics(out, state["iteration"])  # drop rows logged after that checkpoint
-    log = get_logger(logger, logger_name=str(out), experiment_name="metrics")
 
     # total_frames=-1: the loop stops itself, so the collector never closes the env before the
     # final checkpoint has saved its episode.
@@ -219,6 +219,15 @@ def train(
     print(f"trained {world_obj.name}: {state['iteration']} iterations in {seconds:.0f} s, "
           f"last test mean score {score if score is None else round(score, 1)}; run folder {out}")
     return TrainResult(out, state["iteration"], score, seconds, timings)
+
+
+def _make_logger(kind: str, out: Path):
+    """TorchRL's CSV logger (what ``plot`` reads), or TensorBoard when it is installed."""
+    try:
+        return get_logger(kind, logger_name=str(out), experiment_name="metrics")
+    except ImportError as e:
+        raise ValueError(f"logger {kind!r} is not available ({e}); install it with "
+                         f"pip install 'torchrl_explore[tensorboard]', or use the default csv logger") from e
 
 
 def _corridor(env: TransformedEnv) -> CorridorEnv:

@@ -1,0 +1,49 @@
+"""Every recipe runs end to end on a tiny budget, as a user runs it (a subprocess)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_explore.perception.checkpoint import save_checkpoint
+from torchrl_explore.perception.model import PerceptionNet
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+TINY = ["--iterations", "12", "--set", "hidden=[16,8,8]", "--set", "buffer_size=32", "--set", "batch_size=4",
+        "--set", "learning_starts=4", "--set", "q_every=6", "--set", "test_every=12", "--set", "test_episodes=1",
+        "--set", "test_max_steps=5", "--set", "checkpoint_every=6", "--set", "eval_states=2"]
+
+
+@pytest.fixture(scope="module")
+def perception(tmp_path_factory):
+    torch.manual_seed(0)
+    return str(save_checkpoint(tmp_path_factory.mktemp("perc") / "perception.pt", PerceptionNet()))
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("recipe", ["straight_corridor", "circular_corridor", "complex_world"])
+def test_recipe_smoke(recipe, tmp_path, perception):
+    out = tmp_path / "run"
+    result = _run(RECIPES / f"{recipe}.py", *TINY, "--perception", perception, "--out", out)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"trained {recipe}: 12 iterations" in result.stdout
+    for name in ("config.json", "policy.pt", "loss.png", "q_values.png", "test_scores.png", "trajectories.png"):
+        assert (out / name).exists(), name
+    resumed = _run(RECIPES / f"{recipe}.py", "--resume", out, "--iterations", "18", "--no-plots")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"trained {recipe}: 18 iterations" in resumed.stdout
+
+
+def test_recipe_rejects_unknown_options(tmp_path):
+    result = _run(RECIPES / "straight_corridor.py", "--iteratoins", "5")
+    assert result.returncode == 2 and "unrecognized arguments: --iteratoins" in result.stderr
+    result = _run(RECIPES / "straight_corridor.py", "--set", "learning_rate=1", "--out", tmp_path / "x")
+    assert result.returncode == 2 and "unknown DQN option 'learning_rate'" in result.stderr
+    assert not (tmp_path / "x").exists()  # nothing written for a bad command line
