@@ -302,6 +302,23 @@ def test_import_prefers_teleop_command_and_honours_topic_options(tmp_path):
     assert rec.metadata["import"]["topics"]["depth"] == "/kinect/depth"
 
 
+def test_a_failed_import_leaves_no_output(tmp_path):
+    small, stale, out = tmp_path / "small.mcap", tmp_path / "stale.mcap", tmp_path / "out.mcap"
+    bag = ForeignBag(small)
+    bag.twist(0, 0.2, 0.0)
+    bag.image(SECOND // 10, np.full((60, 80), 1000))
+    bag.close()
+    with pytest.raises(DatasetError, match=r"small\.mcap: /camera/depth/image_raw: cannot enlarge a 80x60"):
+        import_bag(small, out, progress=False)
+    bag = ForeignBag(stale)
+    bag.twist(0, 0.2, 0.0)
+    bag.image(2 * SECOND, np.full((480, 640), 1000))
+    bag.close()
+    with pytest.raises(DatasetError, match=r"stale\.mcap: none of its 1 frames has a fresh command"):
+        import_bag(stale, out, progress=False)
+    assert sorted(tmp_path.iterdir()) == sorted([small, stale])
+
+
 def test_reduce_depth_averages_valid_readings_for_any_shrink():
     depth = np.arange(30, dtype=np.float32).reshape(5, 6)
     depth[0, 0] = np.nan

@@ -11,7 +11,8 @@ commands (``/cmd_vel``, Twist). Each depth frame is
    than ``max_age``, no command yet, or a stopped robot (no turn, speed below ``min_speed``)
    drops the frame; drops are counted;
 3. written with the recorder, so the output reads like any recording. The settings and counts go
-   in its metadata (``torchrl_explore`` and ``torchrl_explore.import``).
+   in its metadata (``torchrl_explore`` and ``torchrl_explore.import``). The output appears
+   only when the import succeeded (written beside it, then renamed).
 
 The bag is scanned twice (commands first, then frames) so that frames stream through without
 being held in memory, whatever the order of topics in the file.
@@ -29,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..envs.corridor_env import FORWARD, LEFT, RIGHT
+from ..fileio import atomic_path
 from .errors import DatasetError
 from .messages import IMAGE, LABEL_NAMES, ODOMETRY, TWIST, UINT8, Topics, depth_from_image, pose_from_odometry
 from .reader import McapScan, check_type
@@ -123,8 +125,9 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
 
     Raises:
         DatasetError: the bag is not MCAP or is corrupt, lacks the depth topic or any command
-            topic, has a topic of the wrong type, a depth encoding other than 16UC1 / 32FC1, or
-            frames smaller than the output.
+            topic, has a topic of the wrong type, a depth encoding other than 16UC1 / 32FC1,
+            frames smaller than the output, or no frame with a fresh command. ``out`` is then
+            left as it was.
     """
     bag, t = Path(bag), config.topics
     commands, twists, poses, first = _read_commands(bag, config)
@@ -143,8 +146,9 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
     dropped, labels = Counter(), Counter()
     last_stamp = None
     scan = McapScan(bag)
-    with Recorder(out, metadata) as rec, tqdm(total=frames_in, desc=f"import {bag.name}", unit="frame",
-                                             disable=not progress) as bar:
+    # Unlike a live recording, an import can be rerun: write it whole or not at all.
+    with atomic_path(out) as tmp, Recorder(tmp, metadata) as rec, \
+            tqdm(total=frames_in, desc=f"import {bag.name}", unit="frame", disable=not progress) as bar:
         for channel, message in scan:
             if channel.topic != t.depth:
                 continue
@@ -172,6 +176,9 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
                       pose=poses.latest(stamp, max_age_ns))
             labels[LABEL_NAMES[label]] += 1
             last_stamp = stamp
+        if rec.frames == 0:
+            raise DatasetError(f"{bag}: none of its {frames_in} frames has a fresh command to label it "
+                               f"(dropped: {dict(dropped)}; see --max-age and the topic options)")
         rec.end_episode(None, "bag_end")
         summary = {"out": str(out), "frames_in": frames_in, "frames": rec.frames, "dropped": dict(dropped),
                    "label_source": source, "labels": {name: labels[name] for name in LABEL_NAMES}}

@@ -7,6 +7,8 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from .messages import LABEL_NAMES, Topics
 from .reader import RecordingReader
 
@@ -75,4 +77,35 @@ def format_dataset_info(info: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["dataset_info", "format_dataset_info"]
+
+def strip_figure(path: str | os.PathLike, per_label: int = 3, topics: Topics = Topics()):
+    """A strip of depth frames with their labels: ``per_label`` frames of each command, spread
+    evenly over the recording, in time order. Reads the whole file (meant for samples).
+
+    Returns:
+        A matplotlib ``Figure`` (save it with :func:`torchrl_explore.plots.save_figure`).
+    """
+    from ..plots import Figure  # the project's matplotlib set-up (Agg backend)
+    from .reader import read_recording
+
+    rec = read_recording(path, topics)
+    worlds = {}
+    for r in rec.episode_records:
+        worlds.update({i: r.get("world") for i in range(r["first_frame"], r["first_frame"] + r["frames"])})
+    chosen = sorted(int(i) for label in range(len(LABEL_NAMES))
+                    for i in np.flatnonzero(rec.labels == label)[
+                        np.linspace(0, max((rec.labels == label).sum() - 1, 0), per_label).astype(int)]
+                    if (rec.labels == label).any())
+    fig = Figure(figsize=(2.0 * len(chosen), 2.1))
+    for k, i in enumerate(chosen):
+        ax = fig.add_subplot(1, len(chosen), k + 1)
+        ax.imshow(rec.frames[i], cmap="viridis_r", vmin=0, vmax=4.5)
+        seconds = (rec.stamps[i] - rec.stamps[0]) / 1e9
+        ax.set_title(f"{LABEL_NAMES[rec.labels[i]].upper()}\n{worlds.get(i) or ''} t={seconds:.0f}s", fontsize=7)
+        ax.set_axis_off()
+    fig.suptitle(f"{Path(path).name}: depth (near = yellow, 0-4.5 m) and the expert's command", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+__all__ = ["dataset_info", "format_dataset_info", "strip_figure"]
