@@ -59,6 +59,42 @@ def _plot(args) -> None:
         print(f"wrote {path}")
 
 
+def _teleop(args) -> None:
+    from .envs import EnvConfig
+    from .teleop import ExpertConfig, run_teleop
+
+    run_teleop(args.world, args.labeller, steps=args.steps, out=args.out, seed=args.seed,
+               expert=ExpertConfig(label_noise=args.label_noise),
+               env=EnvConfig(start=args.start, max_episode_steps=args.episode_steps))
+
+
+def _dataset_info(args) -> None:
+    import json
+
+    from .datasets import dataset_info, format_dataset_info
+    from .fileio import write_text
+
+    info = dataset_info(args.files)
+    print(format_dataset_info(info))
+    if args.json:
+        write_text(args.json, json.dumps(info, indent=2))
+    if args.strip:
+        from .datasets.info import strip_figure
+        from .plots import save_figure
+
+        save_figure(strip_figure(args.files[0]), args.strip)
+        print(f"wrote {args.strip}")
+
+
+def _dataset_import(args) -> None:
+    from .datasets import ImportConfig, Topics, import_bag
+
+    topics = Topics(depth=args.depth_topic, cmd_vel=args.cmd_vel_topic, command=args.command_topic,
+                    odom=args.odom_topic)
+    import_bag(args.bag, args.out, ImportConfig(topics=topics, dead_band=args.dead_band, max_age=args.max_age,
+                                                min_speed=args.min_speed))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-explore", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -91,6 +127,40 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="write a run folder's PNG plots")
     plot.add_argument("run_dir")
     plot.set_defaults(func=_plot)
+
+    tele = sub.add_parser("teleop", help="drive a world with the expert or the keyboard, recording an MCAP dataset")
+    tele.add_argument("--world", nargs="+", default=["circular_corridor"],
+                      help="built-in names or world files; the steps are shared equally")
+    tele.add_argument("--labeller", choices=("expert", "keyboard"), default="expert",
+                      help="keyboard: a/w/d or arrows label each step, q quits")
+    tele.add_argument("--steps", type=int, default=1000, help="labelled frames to record in all")
+    tele.add_argument("--out", required=True, help="the .mcap file to write")
+    tele.add_argument("--seed", type=int, default=0, help="world i's first reset is seeded seed + i")
+    tele.add_argument("--start", choices=("fixed", "jitter", "route"), default="fixed",
+                      help="start poses of the episodes (route: anywhere on the route, for variety)")
+    tele.add_argument("--episode-steps", type=int, default=1000, help="episodes are truncated after this many steps")
+    tele.add_argument("--label-noise", type=float, default=0.0,
+                      help="probability that the expert slips to another command (human-like)")
+    tele.set_defaults(func=_teleop)
+
+    dataset = sub.add_parser("dataset", help="inspect or import MCAP datasets").add_subparsers(
+        dest="dataset_command", required=True)
+    info = dataset.add_parser("info", help="frames, duration, per-label counts, topics and episodes of recordings")
+    info.add_argument("files", nargs="+", help=".mcap recordings")
+    info.add_argument("--json", help="also write the summary here as JSON")
+    info.add_argument("--strip", help="write a PNG strip of labelled frames of the first file here")
+    info.set_defaults(func=_dataset_info)
+    imp = dataset.add_parser("import", help="convert a ROS 2 bag (.mcap) into a labelled dataset")
+    imp.add_argument("bag", help="the bag's .mcap file")
+    imp.add_argument("--out", required=True, help="the .mcap dataset to write")
+    imp.add_argument("--depth-topic", default="/camera/depth/image_raw", help="sensor_msgs/Image, 16UC1 or 32FC1")
+    imp.add_argument("--cmd-vel-topic", default="/cmd_vel", help="geometry_msgs/Twist, labels when there are no commands")
+    imp.add_argument("--command-topic", default="/teleop/command", help="std_msgs/UInt8 labels, used when present")
+    imp.add_argument("--odom-topic", default="/odom", help="nav_msgs/Odometry poses (optional)")
+    imp.add_argument("--dead-band", type=float, default=0.1, help="|angular.z| up to this is forward, rad/s")
+    imp.add_argument("--max-age", type=float, default=0.5, help="older commands are stale: frame dropped, s")
+    imp.add_argument("--min-speed", type=float, default=0.01, help="slower without a turn is stopped: dropped, m/s")
+    imp.set_defaults(func=_dataset_import)
     return parser
 
 
