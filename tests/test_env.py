@@ -229,3 +229,17 @@ def test_episode_state_resumes_bit_for_bit_in_a_fresh_env():
         assert np.array_equal(i1["pose"], i2["pose"]) and i1["distance"] == i2["distance"]
     assert a.np_random.random() == b.np_random.random()  # the RNG continues where it was
     b.close()
+
+
+def test_progress_reward_pays_for_route_progress_only():
+    env = CorridorEnv("circular_corridor", reward="progress")
+    env.reset(seed=0)
+    _, forward_reward, *_ = env.step(FORWARD)
+    assert 0.8 < forward_reward <= 1.05  # a straight step along the route
+    env.reset(seed=0)
+    env.step(LEFT)
+    _, turn_reward, *_ = env.step(LEFT)
+    assert turn_reward < forward_reward
+    env.close()
+    with pytest.raises(ValueError, match="reward must be one of"):
+        CorridorEnv("circular_corridor", reward="distance")

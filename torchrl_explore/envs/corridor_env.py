@@ -18,6 +18,7 @@ LEFT, FORWARD, RIGHT = 0, 1, 2
 #: Angular speed sign of each command (+ turns left, counter-clockwise seen from above).
 TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
 START_MODES = ("fixed", "jitter", "route")
+REWARDS = ("paper", "progress")
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,11 @@ class EnvConfig:
     """Reward of every move that does not end the episode."""
     crash_reward: float = -50.0
     """Reward of the move that ends the episode by a crash or by getting stuck."""
+    reward: str = "paper"
+    """"paper": ``step_reward`` for every move (Table 2). "progress": ``step_reward`` times the
+    step's progress along the route over a straight step's length (1 for a full step along the
+    corridor, about 0 for a turn across it, negative backwards): it pays for exploring, not for
+    circling in place (the paper's future work)."""
     min_depth: float = 0.6
     """An episode ends when the nearest depth reading drops below this, metres (paper: 0.6 m)."""
     stuck_steps: int = 4
@@ -47,6 +53,8 @@ class EnvConfig:
     """Random starts closer than this to a wall or obstacle are drawn again, metres."""
 
     def __post_init__(self):
+        if self.reward not in REWARDS:
+            raise ValueError(f"EnvConfig.reward must be one of {REWARDS}, got {self.reward!r}")
         if self.start not in START_MODES:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
@@ -75,7 +83,8 @@ class CorridorEnv(gym.Env):
 
     ## Rewards
     +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
-    (paper, Table 2).
+    (paper, Table 2). ``reward="progress"`` pays the step's progress along the route instead
+    (1 for a full straight step along it), keeping the -50.
 
     ## Starting State
     ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
@@ -183,7 +192,8 @@ class CorridorEnv(gym.Env):
         ep.trail.append(pose[:2])
         ep.moves.append(pose[:2])
         s = self.route.project(pose[:2]).s
-        ep.progress += self.route.advance(ep.route_s, s)
+        advance = self.route.advance(ep.route_s, s)
+        ep.progress += advance
         ep.route_s = s
 
         cause = self._crash_cause(depth)
@@ -191,7 +201,12 @@ class CorridorEnv(gym.Env):
         truncated = not terminated and ep.steps >= self.config.max_episode_steps
         if truncated:
             cause = "time_limit"
-        reward = self.config.crash_reward if terminated else self.config.step_reward
+        if terminated:
+            reward = self.config.crash_reward
+        elif self.config.reward == "progress":
+            reward = self.config.step_reward * advance / (r.linear_speed * self.sim.sim_config.control_period)
+        else:
+            reward = self.config.step_reward
         return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
 
     def render(self):
