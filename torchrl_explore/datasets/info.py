@@ -92,10 +92,12 @@ def strip_figure(path: str | os.PathLike, per_label: int = 3, topics: Topics = T
     worlds = {}
     for r in rec.episode_records:
         worlds.update({i: r.get("world") for i in range(r["first_frame"], r["first_frame"] + r["frames"])})
-    chosen = sorted(int(i) for label in range(len(LABEL_NAMES))
-                    for i in np.flatnonzero(rec.labels == label)[
-                        np.linspace(0, max((rec.labels == label).sum() - 1, 0), per_label).astype(int)]
-                    if (rec.labels == label).any())
+    chosen = []
+    for label in range(len(LABEL_NAMES)):
+        frames = np.flatnonzero(rec.labels == label)
+        quantiles = ((np.arange(per_label) + 0.5) / per_label * len(frames)).astype(int)
+        chosen += frames[quantiles].tolist() if len(frames) else []
+    chosen.sort()
     fig = Figure(figsize=(2.0 * len(chosen), 2.1))
     for k, i in enumerate(chosen):
         ax = fig.add_subplot(1, len(chosen), k + 1)
