@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -376,3 +377,11 @@ def test_reading_a_complete_recording_gives_no_warning(short_recording):
         warnings.simplefilter("error")
         assert read_recording(short_recording).complete
     assert os.path.getsize(short_recording) < 60 * 5000  # zstd: a few kB per frame at most
+
+
+def test_the_shipped_sample_dataset_reads_with_all_three_labels():
+    sample = Path(__file__).resolve().parents[1] / "data" / "sample_expert.mcap"
+    info = dataset_info(sample)["files"][0]
+    assert info["complete"] and info["frames"] >= 2000 and min(info["labels"].values()) > 0.1 * info["frames"]
+    assert set(info["ends"]) <= {"time_limit", "recording_end"}  # the expert never crashed
+    assert info["bytes"] < 5_000_000
