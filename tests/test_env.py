@@ -243,3 +243,19 @@ def test_progress_reward_pays_for_route_progress_only():
     env.close()
     with pytest.raises(ValueError, match="reward must be one of"):
         CorridorEnv("circular_corridor", reward="distance")
+
+
+def test_random_worlds_change_every_episode_and_the_expert_gets_round():
+    env = CorridorEnv("random", max_episode_steps=200)
+    names = set()
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        names.add(env.world.description)
+        expert = Expert(env.world)
+        for _ in range(200):
+            _, _, terminated, truncated, info = env.step(expert.act(info["pose"]))
+            assert not terminated, (env.world.description, info)
+            if truncated:
+                break
+    env.close()
+    assert len(names) == 3

@@ -28,6 +28,19 @@ def _worlds_show(args) -> None:
         print(f"wrote {args.png}")
 
 
+def _worlds_generate(args) -> None:
+    import json
+
+    import numpy as np
+
+    from .fileio import write_text
+    from .worlds.generate import random_world
+
+    world = random_world(np.random.default_rng(args.seed), name=args.name or f"random_{args.seed}")
+    write_text(args.out, json.dumps(world.to_dict(), indent=1))
+    print(f"{world.name}: {world.description}; wrote {args.out}")
+
+
 def _demo(args) -> None:
     from .demo import demo_drive
 
@@ -105,6 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("world", help="built-in name or world file path")
     show.add_argument("--png", help="write a top-down map (world, route, start poses) here")
     show.set_defaults(func=_worlds_show)
+    gen = worlds.add_parser("generate", help="write a random ring-corridor world file")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--name", help="the world's name (default random_<seed>)")
+    gen.add_argument("--out", required=True, help="world file to write")
+    gen.set_defaults(func=_worlds_generate)
 
     demo = sub.add_parser("demo", help="drive the expert through a world and plot its trajectory")
     demo.add_argument("--world", default="circular_corridor", help="built-in name or world file path")

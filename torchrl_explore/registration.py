@@ -16,6 +16,7 @@ BUILTIN_IDS = {
     "torchrl_explore/StraightCorridor-v0": "straight_corridor",
     "torchrl_explore/CircularCorridor-v0": "circular_corridor",
     "torchrl_explore/ComplexWorld-v0": "complex_world",
+    "torchrl_explore/RandomCorridors-v0": "random",  # a new random world every episode
 }
 GENERIC_ID = "torchrl_explore/Corridor-v0"
 #: Built-in world -> registered id.

@@ -12,13 +12,16 @@ import numpy as np
 from gymnasium import spaces
 
 from ..sim import CameraConfig, RobotConfig, SimConfig, Simulation
-from ..worlds import Route, World, clearance, load_world
+from ..worlds import Route, World, clearance, load_world, parse_world
+from ..worlds.generate import random_world
 
 LEFT, FORWARD, RIGHT = 0, 1, 2
 #: Angular speed sign of each command (+ turns left, counter-clockwise seen from above).
 TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
 START_MODES = ("fixed", "jitter", "route")
 REWARDS = ("paper", "progress")
+RANDOM_WORLDS = "random"
+"""The ``world`` value that draws a new random ring corridor at every reset."""
 
 
 @dataclass(frozen=True)
@@ -111,7 +114,9 @@ class CorridorEnv(gym.Env):
     env = gym.make("torchrl_explore/Corridor-v0", world="my_world.json", start="route")
     env = gym.make("torchrl_explore/StraightCorridor-v0", render_mode="rgb_array")
     ```
-    ``world``: a built-in name or a world file path. ``config`` / ``robot`` / ``camera`` /
+    ``world``: a built-in name, a world file path, or ``"random"``: a new random ring corridor
+    (rectangle, chamfered or L-shaped, 1.6-2.6 m wide, obstacles in half of them) at every reset,
+    drawn with the env's RNG (``torchrl_explore/RandomCorridors-v0``). ``config`` / ``robot`` / ``camera`` /
     ``sim``: the dataclasses, or pass :class:`EnvConfig` fields directly as keywords
     (``max_episode_steps=500``, ``start="jitter"``).
 
@@ -145,19 +150,21 @@ class CorridorEnv(gym.Env):
                 raise TypeError(f"CorridorEnv.__init__() got an unexpected keyword argument {unknown[0]!r} "
                                 f"(EnvConfig fields: {', '.join(sorted(known))})")
             config = EnvConfig(**(asdict(config) | overrides))
-        self.world = load_world(world)
+        # world=RANDOM_WORLDS draws a new random corridor (worlds/generate.py) at every reset.
+        self.random_worlds = isinstance(world, str) and world == RANDOM_WORLDS
+        self._sim_args = (robot, camera, sim, render_mode == "human")
         self.config = config
-        self.route = Route.of(self.world)
         self.render_mode = render_mode
-        self.sim = Simulation(self.world, robot, camera, sim, gui=render_mode == "human")
         self.robot_config = robot
+        self._renderer = None
+        self._episode = _Episode.empty()
+        self._pending_state: dict | None = None
+        self.sim: Simulation | None = None
+        self._set_world(random_world(np.random.default_rng(0)) if self.random_worlds else load_world(world))
         self.action_space = spaces.Discrete(3)
         self.observation_space = spaces.Dict(
             {"depth": spaces.Box(0.0, camera.max_range, (camera.height, camera.width), np.float32)}
         )
-        self._renderer = None
-        self._episode = _Episode.empty()
-        self._pending_state: dict | None = None
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -170,6 +177,8 @@ class CorridorEnv(gym.Env):
             state, self._pending_state = self._pending_state, None
             return self._restore(state)
         super().reset(seed=seed)
+        if self.random_worlds:
+            self._set_world(random_world(self.np_random))
         pose = tuple((options or {}).get("pose") or self._draw_start())
         self.sim.reset(*pose)
         s = self.route.project(pose[:2]).s
@@ -240,6 +249,7 @@ class CorridorEnv(gym.Env):
                         "steps": ep.steps, "distance": ep.distance, "progress": ep.progress,
                         "trail": [list(t) for t in ep.trail]},
             "np_random": self.np_random.bit_generator.state,
+            "world": self.world.to_dict() if self.random_worlds else None,
         }
 
     def restore_on_next_reset(self, state: dict) -> None:
@@ -247,6 +257,8 @@ class CorridorEnv(gym.Env):
         self._pending_state = state
 
     def _restore(self, state: dict):
+        if state.get("world") is not None:
+            self._set_world(parse_world(state["world"], source="<saved episode>"))
         e = state["episode"]
         self.sim.restore(bytes(state["physics"]), *state["command"])
         self._episode = _Episode(
@@ -261,6 +273,18 @@ class CorridorEnv(gym.Env):
         return {"depth": depth}, self._info(pose, depth, None)
 
     # -- internals -------------------------------------------------------------------------------
+    def _set_world(self, world: World) -> None:
+        """Build ``world``'s simulation (replacing the current one)."""
+        if self.sim is not None:
+            self.sim.close()
+        robot, camera, sim, gui = self._sim_args
+        self.world = world
+        self.route = Route.of(world)
+        self.sim = Simulation(world, robot, camera, sim, gui=gui)
+        if self._renderer is not None:  # the map changed
+            self._renderer.close()
+            self._renderer = None
+
     def _crash_cause(self, depth: np.ndarray) -> str | None:
         contact = self.sim.contact()
         if contact is not None:
