@@ -168,3 +168,17 @@ def test_expert_label_noise_changes_about_its_share_of_commands(tmp_path):
     changed = np.mean([clean.act(pose) != label for pose, label in zip(rec.poses, rec.labels)])
     assert 0.1 < changed < 0.3 and summary["frames"] == 200
     assert set(rec.labels.tolist()) == {0, 1, 2}
+
+
+def test_expert_records_random_worlds_with_each_episodes_map(tmp_path):
+    from torchrl_explore.datasets.reader import read_recording
+    from torchrl_explore.envs import EnvConfig
+    from torchrl_explore.worlds import parse_world
+
+    out = tmp_path / "random.mcap"
+    summary = run_teleop("random", "expert", steps=90, out=out, seed=2, env=EnvConfig(max_episode_steps=30),
+                         progress=False)
+    assert summary["worlds"] == ["random"] and summary["crashes"] == 0 and summary["episodes"] == 3
+    records = read_recording(out).episode_records
+    maps = [parse_world(r["world_map"]) for r in records]
+    assert len({m.description for m in maps}) == 3  # a new world each episode, kept for provenance

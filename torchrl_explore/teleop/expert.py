@@ -42,6 +42,10 @@ class Expert:
         self.config = config
         self.rng = np.random.default_rng(seed)
 
+    def set_world(self, world: World) -> None:
+        """Follow another world's route (an env drawing random worlds changes it every episode)."""
+        self.route = Route.of(world)
+
     def heading_error(self, pose) -> float:
         """Signed angle from the robot's heading to the pursuit point, radians (+ = to the left)."""
         x, y, yaw = pose

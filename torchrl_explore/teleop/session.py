@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from ..datasets.messages import LABEL_NAMES
 from ..datasets.recorder import DEFAULT_CHUNK_SIZE, Recorder
-from ..envs.corridor_env import TURN_SIGN, CorridorEnv, EnvConfig
+from ..envs.corridor_env import RANDOM_WORLDS, TURN_SIGN, CorridorEnv, EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import World, load_world
 from .expert import Expert, ExpertConfig
@@ -86,12 +86,14 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
         raise ValueError(f"labeller must be one of {LABELLERS}, got {labeller!r}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    worlds = [load_world(w) for w in (worlds if isinstance(worlds, (list, tuple)) else [worlds])]
+    worlds = [w if w == RANDOM_WORLDS else load_world(w)
+              for w in (worlds if isinstance(worlds, (list, tuple)) else [worlds])]
     robot, camera, sim = RobotConfig(), CameraConfig(), SimConfig()
     shares = [steps // len(worlds) + (i < steps % len(worlds)) for i in range(len(worlds))]
     described = ({"kind": "keyboard", "keys": HELP} if labeller == "keyboard" else
                  {"kind": "expert", **asdict(expert), "seed": f"{seed} + world index"})
-    metadata = {"worlds": {w.name: w.to_dict() for w in worlds}, "robot": asdict(robot), "camera": camera.to_dict(),
+    # "random" worlds are drawn per episode; each episode record then carries its world.
+    metadata = {"worlds": {_name(w): None if w == RANDOM_WORLDS else w.to_dict() for w in worlds}, "robot": asdict(robot), "camera": camera.to_dict(),
                 "sim": asdict(sim), "env": asdict(env), "labeller": described, "seed": seed, "steps": steps}
     labels, ends = Counter(), Counter()
     period_ns = round(sim.control_period * 1e9)
@@ -105,30 +107,46 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
                                        disable=not progress or keyboard is not None))
         rec = stack.enter_context(Recorder(out, metadata, chunk_size=chunk_size))
         for i, (world, share) in enumerate(zip(worlds, shares)):
-            driver = keyboard or ExpertLabeller(world, expert, seed + i)
-            quit_ = _drive(CorridorEnv(world, env, robot, camera, sim), driver, share, seed + i, rec,
+            corridor = CorridorEnv(world, env, robot, camera, sim)
+            driver = keyboard or ExpertLabeller(corridor.world, expert, seed + i)
+            quit_ = _drive(corridor, driver, share, seed + i, rec,
                            start_ns + rec.frames * period_ns, period_ns, labels, ends, bar)
             if quit_:
                 break
     summary = {"out": str(out), "frames": sum(labels.values()), "episodes": sum(ends.values()),
                "crashes": sum(n for end, n in ends.items() if end not in NON_CRASH_ENDS), "ends": dict(ends),
-               "labels": {name: labels[name] for name in LABEL_NAMES}, "worlds": [w.name for w in worlds],
+               "labels": {name: labels[name] for name in LABEL_NAMES}, "worlds": [_name(w) for w in worlds],
                "quit": quit_}
     print(f"teleop: {summary['frames']} frames, {summary['episodes']} episode(s), {summary['crashes']} crash(es), "
           f"labels {summary['labels']}; wrote {out}")
     return summary
 
 
+def _name(world: World | str) -> str:
+    return world if world == RANDOM_WORLDS else world.name
+
+
 def _drive(env: CorridorEnv, driver: Labeller, steps: int, seed: int, rec: Recorder, stamp: int, period_ns: int,
            labels: Counter, ends: Counter, bar) -> bool:
     """Run ``steps`` recorded steps of one world; True when the labeller quit."""
-    robot, name = env.robot_config, env.world.name
+    robot = env.robot_config
+
+    def new_episode(**reset):
+        obs, info = env.reset(**reset)
+        if isinstance(driver, ExpertLabeller):
+            driver.expert.set_world(env.world)
+        return obs, info
+
+    def end(cause: str, **extra) -> int:
+        world = {"world_map": env.world.to_dict()} if env.random_worlds else {}
+        return rec.end_episode(env.world.name, cause, **extra, **world)
+
     try:
-        obs, info = env.reset(seed=seed)
+        obs, info = new_episode(seed=seed)
         for _ in range(steps):
             action = driver.act(obs, info)
             if action is None:
-                ends["quit"] += rec.end_episode(name, "quit")
+                ends["quit"] += end("quit")
                 return True
             rec.write(stamp, obs["depth"], action, robot.linear_speed, TURN_SIGN[action] * robot.angular_speed,
                       info["pose"])
@@ -137,10 +155,9 @@ def _drive(env: CorridorEnv, driver: Labeller, steps: int, seed: int, rec: Recor
             bar.update()
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
-                ends[info["cause"]] += rec.end_episode(name, info["cause"], laps=info["laps"],
-                                                       distance=round(info["distance"], 3))
-                obs, info = env.reset()
-        ends["recording_end"] += rec.end_episode(name, "recording_end")
+                ends[info["cause"]] += end(info["cause"], laps=info["laps"], distance=round(info["distance"], 3))
+                obs, info = new_episode()
+        ends["recording_end"] += end("recording_end")
         return False
     finally:
         env.close()
