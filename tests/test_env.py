@@ -259,3 +259,15 @@ def test_random_worlds_change_every_episode_and_the_expert_gets_round():
                 break
     env.close()
     assert len(names) == 3
+
+
+def test_a_list_of_worlds_draws_one_per_episode():
+    env = CorridorEnv(["straight_corridor", "circular_corridor"])
+    seen = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        seen.add(env.world.name)
+    assert seen == {"straight_corridor", "circular_corridor"}
+    env.close()
+    with pytest.raises(ValueError, match="at least one world"):
+        CorridorEnv([])

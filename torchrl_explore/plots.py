@@ -94,8 +94,7 @@ def plot_run(run_dir: str | os.PathLike) -> list[str]:
     """
     from pathlib import Path
 
-    from .control.run_folder import load_tests, read_metrics
-    from .worlds import load_world
+    from .control.run_folder import load_tests, read_metrics, read_worlds
 
     run = Path(run_dir)
     metrics = read_metrics(run)
@@ -129,8 +128,9 @@ def plot_run(run_dir: str | os.PathLike) -> list[str]:
     figure("test_scores.png", "Greedy test episodes, mean score (cf. Fig. 6)", "iteration", "score",
            [("eval/test_score", "mean score")])
     tests = load_tests(run)
-    if tests:
-        world = load_world(run / "world.json")
+    worlds = read_worlds(run)
+    if tests and len(worlds) == 1 and not isinstance(worlds[0], str):  # one map to draw them on
+        world = worlds[0]
         last = tests[-1]
         episodes = last["episodes"]
         fig = world_figure(world, [e["trajectory"] for e in episodes],

@@ -39,7 +39,9 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--iterations", type=int, help="training iterations (default: the preset's)")
     parser.add_argument("--out", help=f"run folder (default: runs/{world}-<preset>-seed<seed>)")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
-    parser.add_argument("--world", default=world, help=f"built-in world or world file (default: {world})")
+    parser.add_argument("--world", nargs="+", default=[world], metavar="WORLD",
+                        help=f"built-in world, world file or 'random'; several: one drawn per episode "
+                             f"(default: {world})")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="torch device of the networks")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
@@ -67,7 +69,7 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
             if args.prioritized:
                 overrides["prioritized"] = True
             config = preset(args.preset, **overrides)
-            out = args.out or f"runs/{Path(args.world).stem}-{args.preset}-seed{args.seed}"
+            out = args.out or f"runs/{'+'.join(Path(w).stem for w in args.world)}-{args.preset}-seed{args.seed}"
             result = train(config, args.world, out, seed=args.seed, perception=args.perception,
                            device=args.device, logger=args.logger, threads=args.threads)
     except (ValueError, FileNotFoundError) as exc:

@@ -1,6 +1,7 @@
 """The run folder: config, metrics, resumable checkpoints and the policy file.
 
-    RUN/config.json                  resolved DQN config, world (its JSON copied), seed, versions
+    RUN/config.json                  resolved DQN config, world name(s), seed, versions
+    RUN/worlds.json                  the worlds trained on (each world's JSON, or "random")
     RUN/metrics/scalars/*/*.csv      TorchRL CSV logger output (step,value rows)
     RUN/checkpoints/latest           name of the newest complete checkpoint
     RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env, replay record)
@@ -26,7 +27,8 @@ import torch
 from .. import __version__
 from ..fileio import atomic_path, write_text
 from ..perception.checkpoint import SHIPPED_PERCEPTION, model_from_checkpoint, read_checkpoint
-from ..worlds import World
+from ..envs.corridor_env import RANDOM_WORLDS
+from ..worlds import load_world, parse_world
 from .config import DQNConfig
 from .network import ControlNet, make_actor
 from .replay_checkpoint import ReplayDeltas
@@ -39,16 +41,37 @@ class RunFolderError(ValueError):
     """A run folder or policy file that cannot be used; the message names the path and why."""
 
 
-def create(out: Path, config: DQNConfig, world: World, seed: int, perception) -> None:
+def world_specs(world) -> list:
+    """A world argument (name, path, World, "random", or a list of them) as a list of World | "random"."""
+    items = list(world) if isinstance(world, (list, tuple)) else [world]
+    return [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in items]
+
+
+def world_label(specs: list) -> str:
+    """A short name for a run's worlds, e.g. "circular_corridor" or "straight_corridor+random"."""
+    return "+".join(w if isinstance(w, str) else w.name for w in specs)
+
+
+def env_world(specs: list):
+    """What :class:`~torchrl_explore.envs.CorridorEnv` takes for these worlds."""
+    return specs[0] if len(specs) == 1 else specs
+
+
+def read_worlds(out: Path) -> list:
+    """The run's worlds, from ``worlds.json`` (each a world's JSON, or "random")."""
+    items = json.loads((out / "worlds.json").read_text())
+    return [w if w == RANDOM_WORLDS else parse_world(w, source=str(out / "worlds.json")) for w in items]
+
+
+def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception) -> None:
     """Start a run folder; refuses one that already holds a run (use resume instead)."""
     if (out / "config.json").exists():
         raise RunFolderError(f"{out} already holds a run; pass --resume {out} to continue it, or another --out")
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "world.json", json.dumps(world.to_dict(), indent=1))
+    write_text(out / "worlds.json", json.dumps([w if isinstance(w, str) else w.to_dict() for w in worlds], indent=1))
     meta = {
         "dqn": config.to_dict(),
-        "world": world.name,
-        "world_file": str((out / "world.json").resolve()),
+        "world": world_label(worlds),
         "seed": seed,
         "perception": str(perception) if perception is not None else None,
         "versions": _versions(),
@@ -188,7 +211,7 @@ def load_tests(out: Path) -> list[dict]:
 
 
 # -- the policy file ------------------------------------------------------------------------------
-def save_policy(out: Path, actor, config: DQNConfig, perception, world: World, half: bool = False,
+def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, half: bool = False,
                 path: Path | None = None) -> Path:
     """Write a self-contained policy: control weights, their config, the perception checkpoint."""
     net: ControlNet = actor.module[0].module
@@ -199,7 +222,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: World, h
         "hidden": list(net.hidden),
         "control": weights,
         "perception": read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION),
-        "world": world.name,
+        "world": world,
         "dqn": config.to_dict(),
         "versions": _versions(),
     }

@@ -26,7 +26,6 @@ from tqdm import tqdm
 
 from ..envs import CorridorEnv, make_gym_env
 from ..transforms import make_perception_transform
-from ..worlds import load_world
 from . import run_folder
 from .config import DQNConfig
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
@@ -57,7 +56,7 @@ def make_train_env(world, perception, env_overrides: dict, device="cpu") -> Tran
 
 def train(
     config: DQNConfig,
-    world: str | os.PathLike | None,
+    world: str | os.PathLike | list | None,
     out: str | os.PathLike,
     seed: int = 0,
     perception: str | os.PathLike | None = None,
@@ -73,7 +72,8 @@ def train(
 
     Args:
         config: DQN settings (a preset, possibly with overrides).
-        world: built-in world name or world file (ignored with ``resume``: the run's own).
+        world: a built-in world name, a world file, "random" (a new random corridor per episode) or a
+            list of these, one drawn per episode (ignored with ``resume``: the run's own).
         out: run folder; created, or (``resume=True``) continued from its last checkpoint.
         seed: seeds torch, the env and the evaluation sets.
         perception: perception checkpoint; ``None`` = the shipped weights.
@@ -95,10 +95,11 @@ def train(
         config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
         if iterations is not None:
             config = config.replace(iterations=iterations)
-        world_obj = load_world(saved["world_file"])
+        worlds = run_folder.read_worlds(out)
     else:
-        world_obj = load_world(world)
-        run_folder.create(out, config, world_obj, seed, perception)
+        worlds = run_folder.world_specs(world)
+        run_folder.create(out, config, worlds, seed, perception)
+    name, world_obj = run_folder.world_label(worlds), run_folder.env_world(worlds)
     perception_path = str(perception) if perception is not None else None
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -166,7 +167,7 @@ def train(
         buffer.update_tensordict_priority(batch)  # a no-op for the uniform sampler
         return loss.item()
 
-    bar = tqdm(total=config.iterations, initial=state["iteration"], desc=f"train {world_obj.name}",
+    bar = tqdm(total=config.iterations, initial=state["iteration"], desc=f"train {name}",
                unit="it", disable=not progress)
     try:
         clock[0] = time.perf_counter()
@@ -185,8 +186,8 @@ def train(
                 lap("update")
             log.log_scalar("train/epsilon", greedy.eps.item(), step=it)
             if it % config.q_every == 0:
-                for name, q in zip(COMMANDS, mean_q(actor, eval_states)):
-                    log.log_scalar(f"eval/q_{name}", q, step=it)
+                for command, q in zip(COMMANDS, mean_q(actor, eval_states)):
+                    log.log_scalar(f"eval/q_{command}", q, step=it)
             if it % config.test_every == 0 or it == config.iterations:
                 tests = run_test_episodes(test_env, greedy_policy, config.test_episodes,
                                           config.test_max_steps, seed=seed * 100_003 + it)
@@ -212,11 +213,11 @@ def train(
         bar.close()
         collector.shutdown()
         test_env.close()
-    run_folder.save_policy(out, actor, config, perception_path, world_obj)
+    run_folder.save_policy(out, actor, config, perception_path, name)
     seconds = time.perf_counter() - start_time
     last = state["tests"][-1]["episodes"] if state["tests"] else None
     score = sum(e["score"] for e in last) / len(last) if last else None
-    print(f"trained {world_obj.name}: {state['iteration']} iterations in {seconds:.0f} s, "
+    print(f"trained {name}: {state['iteration']} iterations in {seconds:.0f} s, "
           f"last test mean score {score if score is None else round(score, 1)}; run folder {out}")
     return TrainResult(out, state["iteration"], score, seconds, timings)
 

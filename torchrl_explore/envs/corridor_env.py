@@ -114,9 +114,10 @@ class CorridorEnv(gym.Env):
     env = gym.make("torchrl_explore/Corridor-v0", world="my_world.json", start="route")
     env = gym.make("torchrl_explore/StraightCorridor-v0", render_mode="rgb_array")
     ```
-    ``world``: a built-in name, a world file path, or ``"random"``: a new random ring corridor
-    (rectangle, chamfered or L-shaped, 1.6-2.6 m wide, obstacles in half of them) at every reset,
-    drawn with the env's RNG (``torchrl_explore/RandomCorridors-v0``). ``config`` / ``robot`` / ``camera`` /
+    ``world``: a built-in name, a world file path, ``"random"`` (a new random ring corridor:
+    rectangle, chamfered or L-shaped, 1.6-2.6 m wide, obstacles in half of them, at every reset,
+    drawn with the env's RNG; ``torchrl_explore/RandomCorridors-v0``), or a list of these, one
+    drawn per episode. ``config`` / ``robot`` / ``camera`` /
     ``sim``: the dataclasses, or pass :class:`EnvConfig` fields directly as keywords
     (``max_episode_steps=500``, ``start="jitter"``).
 
@@ -128,7 +129,7 @@ class CorridorEnv(gym.Env):
 
     def __init__(
         self,
-        world: str | os.PathLike | World = "straight_corridor",
+        world: str | os.PathLike | World | list = "straight_corridor",
         config: EnvConfig | None = None,
         robot: RobotConfig = RobotConfig(),
         camera: CameraConfig = CameraConfig(),
@@ -150,8 +151,13 @@ class CorridorEnv(gym.Env):
                 raise TypeError(f"CorridorEnv.__init__() got an unexpected keyword argument {unknown[0]!r} "
                                 f"(EnvConfig fields: {', '.join(sorted(known))})")
             config = EnvConfig(**(asdict(config) | overrides))
-        # world=RANDOM_WORLDS draws a new random corridor (worlds/generate.py) at every reset.
-        self.random_worlds = isinstance(world, str) and world == RANDOM_WORLDS
+        # A list of worlds: one is drawn per episode; RANDOM_WORLDS: a new random corridor
+        # (worlds/generate.py) at every reset.
+        specs = list(world) if isinstance(world, (list, tuple)) else [world]
+        if not specs:
+            raise ValueError("CorridorEnv needs at least one world")
+        self._world_choices = [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in specs]
+        self.varying_world = len(specs) > 1 or RANDOM_WORLDS in self._world_choices
         self._sim_args = (robot, camera, sim, render_mode == "human")
         self.config = config
         self.render_mode = render_mode
@@ -160,7 +166,8 @@ class CorridorEnv(gym.Env):
         self._episode = _Episode.empty()
         self._pending_state: dict | None = None
         self.sim: Simulation | None = None
-        self._set_world(random_world(np.random.default_rng(0)) if self.random_worlds else load_world(world))
+        first = self._world_choices[0]
+        self._set_world(random_world(np.random.default_rng(0)) if first == RANDOM_WORLDS else first)
         self.action_space = spaces.Discrete(3)
         self.observation_space = spaces.Dict(
             {"depth": spaces.Box(0.0, camera.max_range, (camera.height, camera.width), np.float32)}
@@ -177,8 +184,9 @@ class CorridorEnv(gym.Env):
             state, self._pending_state = self._pending_state, None
             return self._restore(state)
         super().reset(seed=seed)
-        if self.random_worlds:
-            self._set_world(random_world(self.np_random))
+        if self.varying_world:
+            choice = self._world_choices[int(self.np_random.integers(len(self._world_choices)))]
+            self._set_world(random_world(self.np_random) if choice == RANDOM_WORLDS else choice)
         pose = tuple((options or {}).get("pose") or self._draw_start())
         self.sim.reset(*pose)
         s = self.route.project(pose[:2]).s
@@ -249,7 +257,7 @@ class CorridorEnv(gym.Env):
                         "steps": ep.steps, "distance": ep.distance, "progress": ep.progress,
                         "trail": [list(t) for t in ep.trail]},
             "np_random": self.np_random.bit_generator.state,
-            "world": self.world.to_dict() if self.random_worlds else None,
+            "world": self.world.to_dict() if self.varying_world else None,
         }
 
     def restore_on_next_reset(self, state: dict) -> None:
@@ -274,7 +282,9 @@ class CorridorEnv(gym.Env):
 
     # -- internals -------------------------------------------------------------------------------
     def _set_world(self, world: World) -> None:
-        """Build ``world``'s simulation (replacing the current one)."""
+        """Build ``world``'s simulation (replacing the current one, unless it is that world)."""
+        if self.sim is not None and world is self.world:
+            return
         if self.sim is not None:
             self.sim.close()
         robot, camera, sim, gui = self._sim_args

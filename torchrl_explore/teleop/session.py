@@ -138,7 +138,7 @@ def _drive(env: CorridorEnv, driver: Labeller, steps: int, seed: int, rec: Recor
         return obs, info
 
     def end(cause: str, **extra) -> int:
-        world = {"world_map": env.world.to_dict()} if env.random_worlds else {}
+        world = {"world_map": env.world.to_dict()} if env.varying_world else {}
         return rec.end_episode(env.world.name, cause, **extra, **world)
 
     try:
