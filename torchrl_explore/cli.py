@@ -142,6 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", help="write the per-episode report here")
     ev.set_defaults(func=_evaluate)
 
+    from .perception.cli import add_train_perception_arguments, train_perception_main
+
+    perception = sub.add_parser("train-perception", help="train the perception CNN on teleop recordings")
+    add_train_perception_arguments(perception)
+    perception.set_defaults(func=train_perception_main)
+
     plot = sub.add_parser("plot", help="write a run folder's PNG plots")
     plot.add_argument("run_dir")
     plot.set_defaults(func=_plot)
