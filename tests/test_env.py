@@ -83,23 +83,27 @@ def test_circular_route_length_and_expert_laps_without_crash():
     route = Route.of(env.world)
     step_len = env.robot_config.linear_speed * env.sim.sim_config.control_period
     assert 110 <= route.length / step_len <= 150
-    obs, info = env.reset(seed=0)
-    expert = Expert(env.world)
-    for _ in range(300):
-        obs, reward, terminated, truncated, info = env.step(expert.act(info["pose"]))
-        assert not terminated, info
+    info = _expert_drive(env, seed=0, steps=300)
     env.close()
-    assert truncated and info["cause"] == "time_limit"
+    assert info["cause"] == "time_limit"
     assert info["laps"] >= 2 and info["distance"] > 1.9 * route.length
+
+
+def _expert_drive(env: CorridorEnv, seed: int, steps: int) -> dict:
+    """Let the expert drive one episode of up to ``steps`` steps; it must not crash. Returns the last info."""
+    _, info = env.reset(seed=seed)
+    expert = Expert(env.world)
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(expert.act(info["pose"]))
+        assert not terminated, (env.world.description, info)
+        if truncated:
+            break
+    return info
 
 
 def test_complex_world_expert_avoids_obstacles():
     env = CorridorEnv("complex_world", max_episode_steps=250)
-    _, info = env.reset(seed=0)
-    expert = Expert(env.world)
-    for _ in range(250):
-        _, _, terminated, truncated, info = env.step(expert.act(info["pose"]))
-        assert not terminated, info
+    info = _expert_drive(env, seed=0, steps=250)
     env.close()
     assert info["laps"] >= 1
 
@@ -249,14 +253,8 @@ def test_random_worlds_change_every_episode_and_the_expert_gets_round():
     env = CorridorEnv("random", max_episode_steps=200)
     names = set()
     for seed in range(3):
-        _, info = env.reset(seed=seed)
+        _expert_drive(env, seed=seed, steps=200)
         names.add(env.world.description)
-        expert = Expert(env.world)
-        for _ in range(200):
-            _, _, terminated, truncated, info = env.step(expert.act(info["pose"]))
-            assert not terminated, (env.world.description, info)
-            if truncated:
-                break
     env.close()
     assert len(names) == 3
 

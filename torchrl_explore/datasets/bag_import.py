@@ -33,7 +33,7 @@ from ..envs.corridor_env import FORWARD, LEFT, RIGHT
 from ..fileio import atomic_path
 from .errors import DatasetError
 from .messages import IMAGE, LABEL_NAMES, ODOMETRY, TWIST, UINT8, Topics, depth_from_image, pose_from_odometry
-from .reader import McapScan, check_type
+from .reader import McapScan
 from .recorder import Recorder
 
 IMPORT_METADATA_NAME = "torchrl_explore.import"
@@ -194,14 +194,9 @@ def _read_commands(bag: Path, config: ImportConfig):
     t = config.topics
     expected = {t.depth: IMAGE, t.command: UINT8, t.cmd_vel: TWIST, t.odom: ODOMETRY}
     commands, twists, poses = _Timeline(), _Timeline(), _Timeline()
-    first, frames, checked = None, 0, set()
+    first, frames = None, 0
     scan = McapScan(bag)
-    for channel, message in scan:
-        if channel.topic not in expected:
-            continue
-        if channel.id not in checked:
-            check_type(scan, channel, expected[channel.topic])
-            checked.add(channel.id)
+    for channel, message in scan.typed(expected):
         if channel.topic == t.depth:
             frames += 1
             if first is None:

@@ -122,6 +122,18 @@ class McapScan:
             warnings.warn(f"{self.path}: no footer (the recorder was killed or the file is truncated); {detail}",
                           TruncatedRecordingWarning, stacklevel=3)
 
+    def typed(self, expected: dict[str, str]) -> Iterator[tuple[Channel, Message]]:
+        """The messages of the ``expected`` topics (topic -> message type), in file order; each
+        channel's type is checked the first time it appears (:func:`check_type`)."""
+        checked: set[int] = set()
+        for channel, message in self:
+            if channel.topic not in expected:
+                continue
+            if channel.id not in checked:
+                check_type(self, channel, expected[channel.topic])
+                checked.add(channel.id)
+            yield channel, message
+
     def type_of(self, channel: Channel) -> str:
         """The message type (schema name) of a channel, '' when it has no schema."""
         schema = self.schemas.get(channel.schema_id)
@@ -200,14 +212,8 @@ class RecordingReader:
         t = self.topics
         expected = {t.depth: IMAGE, t.command: UINT8, t.odom: ODOMETRY}
         scan = McapScan(self.path)
-        checked: set[int] = set()
         stamp, group, frames = None, {}, 0
-        for channel, message in scan:
-            if channel.topic not in expected:
-                continue
-            if channel.id not in checked:
-                check_type(scan, channel, expected[channel.topic])
-                checked.add(channel.id)
+        for channel, message in scan.typed(expected):
             if message.log_time != stamp and group:
                 yield self._sample(scan, stamp, group, frames)
                 frames += 1
