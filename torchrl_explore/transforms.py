@@ -207,7 +207,7 @@ def make_perception_transform(
 
     Args:
         model_or_checkpoint: a network, a checkpoint path, or ``None`` for the shipped weights
-            (``torchrl_explore/data/perception.pt``).
+            (``data/perception.pt`` of the checkout).
         in_key: the env's metric depth entry, ``(..., 120, 160)``; it is replaced by its
             preprocessed ``(..., 1, 120, 160)`` form.
         out_key: where the ``(..., 64, 15, 20)`` feature maps go.
