@@ -182,3 +182,20 @@ def test_expert_records_random_worlds_with_each_episodes_map(tmp_path):
     records = read_recording(out).episode_records
     maps = [parse_world(r["world_map"]) for r in records]
     assert len({m.description for m in maps}) == 3  # a new world each episode, kept for provenance
+
+
+def test_drive_noise_executes_other_commands_but_labels_stay_the_experts(tmp_path):
+    from torchrl_explore.worlds import load_world
+
+    out = tmp_path / "dagger.mcap"
+    run_teleop("circular_corridor", "expert", steps=80, out=out, seed=3, drive_noise=0.3, progress=False)
+    rec = read_recording(out)
+    expert = Expert(load_world("circular_corridor"))
+    # every label is what the expert says for the pose it was recorded at ...
+    assert [expert.act(tuple(p)) for p in rec.poses] == rec.labels.tolist()
+    # ... yet the robot did not follow them all: the headings wander more than the expert's own
+    clean = tmp_path / "clean.mcap"
+    run_teleop("circular_corridor", "expert", steps=80, out=clean, seed=3, progress=False)
+    assert not np.allclose(read_recording(clean).poses, rec.poses)
+    with pytest.raises(ValueError, match="drive_noise"):
+        run_teleop("circular_corridor", "expert", steps=5, out=tmp_path / "x.mcap", drive_noise=1.0)

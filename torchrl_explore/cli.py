@@ -78,7 +78,7 @@ def _teleop(args) -> None:
 
     run_teleop(args.world, args.labeller, steps=args.steps, out=args.out, seed=args.seed,
                expert=ExpertConfig(label_noise=args.label_noise),
-               env=EnvConfig(start=args.start, max_episode_steps=args.episode_steps))
+               env=EnvConfig(start=args.start, max_episode_steps=args.episode_steps), drive_noise=args.drive_noise)
 
 
 def _dataset_info(args) -> None:
@@ -165,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     tele.add_argument("--episode-steps", type=int, default=1000, help="episodes are truncated after this many steps")
     tele.add_argument("--label-noise", type=float, default=0.0,
                       help="probability that the expert slips to another command (human-like)")
+    tele.add_argument("--drive-noise", type=float, default=0.0,
+                      help="probability of executing a random other command than the label (DAgger-style data)")
     tele.set_defaults(func=_teleop)
 
     dataset = sub.add_parser("dataset", help="inspect or import MCAP datasets").add_subparsers(

@@ -45,6 +45,9 @@ class TrainConfig:
     missing_max: float = 0.05
     """Each training frame loses a fraction, drawn uniformly in [0, missing_max], of its pixels
     (set to 0, "no reading"), as a Kinect does on edges and dark or shiny surfaces."""
+    balance_classes: bool = True
+    """Weight the loss by inverse class frequency, so each command counts as much as the others.
+    Off, the network optimises plain accuracy (forward dominates expert data)."""
     flip_prob: float = 0.5
     """Probability of mirroring a frame left-right and swapping its label (left <-> right): a
     mirrored corridor calls for the mirrored command."""
@@ -242,7 +245,7 @@ def train_perception(
     # Inverse-frequency class weights: each command counts as much as the others in the loss.
     counts = torch.bincount(train_labels, minlength=len(COMMANDS)).double()
     weights = torch.where(counts > 0, counts.sum() / (len(COMMANDS) * counts), 0.0).float()
-    criterion = nn.CrossEntropyLoss(weight=weights.to(device))
+    criterion = nn.CrossEntropyLoss(weight=weights.to(device) if config.balance_classes else None)
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)

@@ -15,6 +15,7 @@ from collections import Counter
 from dataclasses import asdict
 from typing import IO, Protocol
 
+import numpy as np
 from tqdm import tqdm
 
 from ..datasets.messages import LABEL_NAMES
@@ -60,7 +61,7 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
                out: str | os.PathLike = "teleop.mcap", seed: int = 0, *,
                expert: ExpertConfig = ExpertConfig(), env: EnvConfig = EnvConfig(),
                keys: IO | int | None = None, status: IO | None = sys.stderr,
-               chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = True) -> dict:
+               chunk_size: int = DEFAULT_CHUNK_SIZE, progress: bool = True, drive_noise: float = 0.0) -> dict:
     """Drive ``worlds`` with a labeller for ``steps`` steps, recording every step to ``out``.
 
     Args:
@@ -77,6 +78,9 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
         status: where the keyboard status line goes.
         chunk_size: MCAP chunk size, bytes (see :class:`~torchrl_explore.datasets.Recorder`).
         progress: show a tqdm bar (the keyboard labeller shows its status line instead).
+        drive_noise: probability that the robot executes a random other command than the label
+            (DAgger-style): the recording then also holds off-centre and mis-headed frames, each
+            labelled with the command the labeller chose for it. ``/cmd_vel`` is what ran.
 
     Returns:
         A summary: ``out``, ``frames``, ``episodes``, ``crashes``, ``ends`` (episode end -> count),
@@ -86,6 +90,9 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
         raise ValueError(f"labeller must be one of {LABELLERS}, got {labeller!r}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    if not 0.0 <= drive_noise < 1.0:
+        raise ValueError(f"drive_noise must be in [0, 1), got {drive_noise}")
+    noise = np.random.default_rng(seed)
     worlds = [w if w == RANDOM_WORLDS else load_world(w)
               for w in (worlds if isinstance(worlds, (list, tuple)) else [worlds])]
     robot, camera, sim = RobotConfig(), CameraConfig(), SimConfig()
@@ -110,7 +117,7 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
             corridor = CorridorEnv(world, env, robot, camera, sim)
             driver = keyboard or ExpertLabeller(corridor.world, expert, seed + i)
             quit_ = _drive(corridor, driver, share, seed + i, rec,
-                           start_ns + rec.frames * period_ns, period_ns, labels, ends, bar)
+                           start_ns + rec.frames * period_ns, period_ns, labels, ends, bar, drive_noise, noise)
             if quit_:
                 break
     summary = {"out": str(out), "frames": sum(labels.values()), "episodes": sum(ends.values()),
@@ -127,7 +134,7 @@ def _name(world: World | str) -> str:
 
 
 def _drive(env: CorridorEnv, driver: Labeller, steps: int, seed: int, rec: Recorder, stamp: int, period_ns: int,
-           labels: Counter, ends: Counter, bar) -> bool:
+           labels: Counter, ends: Counter, bar, drive_noise: float, noise: np.random.Generator) -> bool:
     """Run ``steps`` recorded steps of one world; True when the labeller quit."""
     robot = env.robot_config
 
@@ -148,12 +155,15 @@ def _drive(env: CorridorEnv, driver: Labeller, steps: int, seed: int, rec: Recor
             if action is None:
                 ends["quit"] += end("quit")
                 return True
-            rec.write(stamp, obs["depth"], action, robot.linear_speed, TURN_SIGN[action] * robot.angular_speed,
+            executed = action
+            if drive_noise and noise.random() < drive_noise:
+                executed = int(noise.choice([a for a in range(len(LABEL_NAMES)) if a != action]))
+            rec.write(stamp, obs["depth"], action, robot.linear_speed, TURN_SIGN[executed] * robot.angular_speed,
                       info["pose"])
             stamp += period_ns
             labels[LABEL_NAMES[action]] += 1
             bar.update()
-            obs, _, terminated, truncated, info = env.step(action)
+            obs, _, terminated, truncated, info = env.step(executed)
             if terminated or truncated:
                 ends[info["cause"]] += end(info["cause"], laps=info["laps"], distance=round(info["distance"], 3))
                 obs, info = new_episode()
