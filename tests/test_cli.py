@@ -59,3 +59,10 @@ def test_unknown_option_is_rejected(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--wrold", "x"])
     assert exc.value.code == 2 and "--wrold" in capsys.readouterr().err
+
+
+def test_bench_runs_a_benchmark_script(capsys):
+    assert main(["bench", "env", "--steps", "20", "--world", "straight_corridor"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["benchmark"] == "env" and report["steps"] == 20 and report["env_steps_per_s"] > 0
+    assert main(["bench", "nothing"]) == 2

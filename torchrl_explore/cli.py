@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 
 def _worlds_list(args) -> None:
@@ -108,6 +109,20 @@ def _dataset_import(args) -> None:
                                                 min_speed=args.min_speed))
 
 
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _bench(args) -> None:
+    import runpy
+
+    script = BENCHMARKS / f"bench_{args.name}.py"
+    if not script.exists():
+        raise FileNotFoundError(f"no benchmark {args.name!r} in {BENCHMARKS} "
+                                f"(have: {', '.join(p.stem[6:] for p in sorted(BENCHMARKS.glob('bench_*.py')))})")
+    sys.argv = [str(script), *args.args]
+    runpy.run_path(str(script), run_name="__main__")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-explore", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -147,6 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
     perception = sub.add_parser("train-perception", help="train the perception CNN on teleop recordings")
     add_train_perception_arguments(perception)
     perception.set_defaults(func=train_perception_main)
+
+    bench = sub.add_parser("bench", help="run a benchmark of benchmarks/ (prints JSON)")
+    bench.add_argument("name", help="env, perception, record or train")
+    bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
+    bench.set_defaults(func=_bench)
 
     plot = sub.add_parser("plot", help="write a run folder's PNG plots")
     plot.add_argument("run_dir")
