@@ -54,11 +54,15 @@ def test_expert_recording_in_circular_corridor_has_no_collision_and_all_three_co
     assert len(rec.labels) == STEPS and rec.complete and set(rec.episodes.tolist()) == {0}
     shares = {name: n / STEPS for name, n in rec.label_counts().items()}
     # A loop with four corners, driven anticlockwise: mostly forward, left turns at every corner
-    # (each ~90 degrees is at least 5 turn steps of 0.3 rad), right turns as corrections.
-    assert 0.3 < shares["forward"] < 0.9 and shares["left"] > 0.1 and shares["right"] > 0.02, shares
-    # Turns happen at corners: the left commands come in runs, not scattered single steps.
-    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, rec.labels == 0, 0])))[::2]
-    assert runs.max() >= 4
+    # (each ~90 degrees is at least 5 turn steps of 0.3 rad), right turns as occasional
+    # corrections (the expert's dead band keeps it from zig-zagging).
+    assert 0.3 < shares["forward"] < 0.9 and shares["left"] > 0.1 and rec.label_counts()["right"] >= 2, shares
+    # Turns happen at corners: left commands are given near a corner of the route, forward ones
+    # mostly along the straights.
+    corners = np.asarray(load_world("circular_corridor").route)
+    near = np.linalg.norm(rec.poses[:, None, :2] - corners[None], axis=-1).min(axis=1) < 1.0
+    left, forward = near[rec.labels == 0].mean(), near[rec.labels == 1].mean()
+    assert left > 0.8 and forward < 0.5, (left, forward)
     assert rec.metadata["labeller"]["kind"] == "expert"
     assert rec.metadata["worlds"]["circular_corridor"]["loop"] is True
     assert {"robot", "camera", "sim", "env", "package_version"} <= set(rec.metadata)

@@ -1,9 +1,10 @@
 """Supervised training of the perception CNN on teleop labels (the paper's first stage).
 
 Frames are held out by episode, never by frame: consecutive frames of one episode are nearly
-identical, so a frame-level split would measure memorisation. Classes are balanced in the loss
-(the expert drives forward most of the time), and each batch is augmented the way a depth sensor
-errs (range-dependent noise, missing pixels) plus a mirror with the turn label swapped.
+identical, so a frame-level split would measure memorisation. On request the classes are
+balanced in the loss (the expert drives forward most of the time). Each batch is augmented the
+way a depth sensor errs (range-dependent noise, missing pixels) plus a mirror with the turn
+label swapped.
 """
 
 from __future__ import annotations
@@ -45,9 +46,10 @@ class TrainConfig:
     missing_max: float = 0.05
     """Each training frame loses a fraction, drawn uniformly in [0, missing_max], of its pixels
     (set to 0, "no reading"), as a Kinect does on edges and dark or shiny surfaces."""
-    balance_classes: bool = True
+    balance_classes: bool = False
     """Weight the loss by inverse class frequency, so each command counts as much as the others.
-    Off, the network optimises plain accuracy (forward dominates expert data)."""
+    It trades plain accuracy for recall of the rare turns; off (the default), the network
+    optimises plain accuracy (forward dominates expert data)."""
     flip_prob: float = 0.5
     """Probability of mirroring a frame left-right and swapping its label (left <-> right): a
     mirrored corridor calls for the mirrored command."""

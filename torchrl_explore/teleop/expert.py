@@ -20,10 +20,13 @@ from ..worlds import Route, World
 class ExpertConfig:
     """Pure-pursuit settings of the expert."""
 
-    lookahead: float = 0.7
+    lookahead: float = 1.0
     """How far ahead along the route the expert aims, metres."""
-    dead_band: float = 0.12
-    """Heading errors smaller than this keep the robot going forward, radians (a turn step is 0.3)."""
+    dead_band: float = 0.2
+    """Heading errors smaller than this keep the robot going forward, radians. A turn step is
+    0.3 rad: a dead band under half of it makes every correction overshoot into the opposite
+    one (0.12 rad switched command on 54% of steps, 0.2 rad on 25%), which no careful driver
+    does and which a single depth frame cannot predict."""
     label_noise: float = 0.0
     """Probability of replacing the command by a random other one (human-like slips)."""
 
