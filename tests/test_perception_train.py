@@ -150,3 +150,23 @@ def test_train_perception_cli_entry_on_a_tiny_recording(tmp_path):
     assert info["val_accuracy"] == summary["val_accuracy"]
     assert (tmp_path / "p_training.png").read_bytes()[:4] == b"\x89PNG"
     assert load_checkpoint(tmp_path / "p.pt").config == PerceptionConfig()
+
+
+def test_evaluate_perception_cli_reports_accuracy_recall_and_confusion(tmp_path):
+    import json
+
+    from torchrl_explore.cli import main
+    from torchrl_explore.perception.checkpoint import save_checkpoint
+    from torchrl_explore.perception.model import PerceptionNet
+    from torchrl_explore.teleop import run_teleop
+
+    data = tmp_path / "rec.mcap"
+    run_teleop("circular_corridor", "expert", steps=40, out=data, progress=False)
+    ckpt = save_checkpoint(tmp_path / "p.pt", PerceptionNet())
+    assert main(["evaluate-perception", "--checkpoint", str(ckpt), "--data", str(data),
+                 "--json", str(tmp_path / "r.json")]) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    confusion = torch.tensor(report["confusion"])
+    assert report["frames"] == 40 and confusion.sum() == 40
+    assert report["accuracy"] == pytest.approx(confusion.diagonal().sum().item() / 40)
+    assert set(report["recall"]) == {"left", "forward", "right"}

@@ -157,11 +157,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", help="write the per-episode report here")
     ev.set_defaults(func=_evaluate)
 
-    from .perception.cli import add_train_perception_arguments, train_perception_main
+    from .perception.cli import (
+        add_evaluate_perception_arguments,
+        add_train_perception_arguments,
+        evaluate_perception_main,
+        train_perception_main,
+    )
 
     perception = sub.add_parser("train-perception", help="train the perception CNN on teleop recordings")
     add_train_perception_arguments(perception)
     perception.set_defaults(func=train_perception_main)
+    perception_eval = sub.add_parser("evaluate-perception", help="accuracy of a perception checkpoint on recordings")
+    add_evaluate_perception_arguments(perception_eval)
+    perception_eval.set_defaults(func=evaluate_perception_main)
 
     bench = sub.add_parser("bench", help="run a benchmark of benchmarks/ (prints JSON)")
     bench.add_argument("name", help="env, perception, record or train")

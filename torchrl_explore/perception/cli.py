@@ -85,3 +85,36 @@ def train_perception_main(args: argparse.Namespace) -> dict:
           f"held-out episode(s) (best epoch {result.best_epoch} of {len(result.history)}, {len(data)} frames); "
           f"wrote {out} and {plot}")
     return summary
+
+
+def add_evaluate_perception_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``evaluate-perception`` options to ``parser``."""
+    parser.add_argument("--checkpoint", default=None, help="perception checkpoint (default: the shipped weights)")
+    parser.add_argument("--data", nargs="+", required=True, metavar="F.mcap", help="labelled recordings")
+    parser.add_argument("--json", help="write the report here")
+
+
+def evaluate_perception_main(args: argparse.Namespace) -> dict:
+    """Accuracy, per-command recall and confusion matrix of a checkpoint on recordings it did not
+    train on; prints them and returns the report."""
+    import json
+
+    from ..datasets import TeleopDataset
+    from ..fileio import write_text
+    from .checkpoint import load_checkpoint, shipped_checkpoint
+    from .model import COMMANDS
+    from .train import evaluate
+
+    path = args.checkpoint or shipped_checkpoint()
+    data = TeleopDataset(args.data, invalid_depth=math.nan)
+    _, accuracy, confusion = evaluate(load_checkpoint(path), data.frames, data.labels)
+    recall = {c: (confusion[i, i] / max(confusion[i].sum(), 1)).item() for i, c in enumerate(COMMANDS)}
+    majority = (confusion.sum(1).max() / confusion.sum()).item()
+    report = {"checkpoint": str(path), "data": [str(p) for p in data.paths], "frames": len(data),
+              "accuracy": accuracy, "majority_class_accuracy": majority, "recall": recall,
+              "confusion": confusion.tolist()}
+    print(f"evaluate-perception: accuracy {accuracy:.1%} on {len(data)} frames (always-forward: {majority:.1%}); "
+          "recall " + ", ".join(f"{c} {r:.1%}" for c, r in recall.items()))
+    if args.json:
+        write_text(args.json, json.dumps(report, indent=2))
+    return report
