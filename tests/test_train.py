@@ -101,6 +101,9 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     pa = torch.load(whole / "policy.pt", weights_only=True)["control"]
     pb = torch.load(killed / "policy.pt", weights_only=True)["control"]
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+    # resuming a finished run trains no further
+    assert train(None, None, killed, resume=True, progress=False).iterations == 40
+    assert run_folder.read_metrics(killed)["train/loss"] == b["train/loss"]
 
 
 def test_prioritized_replay_runs_through_the_same_loop(tmp_path, perception):

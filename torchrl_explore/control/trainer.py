@@ -172,7 +172,8 @@ def train(
                unit="it", disable=not progress)
     try:
         clock[0] = time.perf_counter()
-        for data in collector:
+        batches = collector if state["iteration"] < config.iterations else ()  # resuming a finished run
+        for data in batches:
             it = state["iteration"] = state["iteration"] + 1
             buffer.extend(data.reshape(-1))
             greedy.step(data.numel())
