@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
 
-.PHONY: setup demo test test-all bench clean
+.PHONY: setup train demo test test-all bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,6 +14,11 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 setup: $(VENV)/.installed
+
+# The main job: the paper's first experiment (straight corridor, Table 1 preset, 15,000
+# iterations) on the shipped perception weights; run folder and plots in runs/straight_corridor-<time>.
+train: setup
+	$(PY) recipes/straight_corridor.py --out runs/straight_corridor-$$(date +%Y%m%d-%H%M%S)
 
 demo: setup
 	$(PY) -m torchrl_explore.cli demo --world circular_corridor --out out/demo
