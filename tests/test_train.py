@@ -41,6 +41,7 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     assert metrics["eval/q_forward"][0] == [10, 20, 30, 40]
     assert metrics["eval/test_score"][0] == [20, 40]
     assert (run / "checkpoints" / "latest").read_text() == "it_000040"
+    assert (run / "policy_best.pt").exists()
     assert run_folder.load_tests(run)[-1]["episodes"][0]["trajectory"]
 
     assert cli_main(["plot", str(run)]) == 0

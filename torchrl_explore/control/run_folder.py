@@ -6,7 +6,8 @@
     RUN/checkpoints/latest           name of the newest complete checkpoint
     RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env, replay record)
     RUN/replay/delta_*.pt            replay transitions, saved incrementally (replay_checkpoint.py)
-    RUN/policy.pt                    what ``torchrl-explore evaluate`` loads
+    RUN/policy.pt                    what ``torchrl-explore evaluate`` loads (the last weights)
+    RUN/policy_best.pt               the weights of the best greedy test so far
     RUN/*.png                        plots (``torchrl-explore plot RUN``)
 
 Checkpoints are written into a fresh folder and only then named in ``latest`` (atomically), so a

@@ -195,7 +195,11 @@ def train(
                                           config.test_max_steps, seed=seed * 100_003 + it)
                 _log_tests(log, tests, it)
                 state["tests"].append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
-                bar.set_postfix(test_score=f"{sum(t.score for t in tests) / len(tests):.1f}")
+                mean_score = sum(t.score for t in tests) / len(tests)
+                bar.set_postfix(test_score=f"{mean_score:.1f}")
+                if mean_score > state.get("best_test_score", -math.inf):  # DQN is not monotone: keep the best
+                    state["best_test_score"] = mean_score
+                    run_folder.save_policy(out, actor, config, perception_path, name, path=out / "policy_best.pt")
             lap("evaluate")
             if it % config.checkpoint_every == 0 or it == config.iterations:
                 for part, seconds in timings.items():
