@@ -99,13 +99,13 @@ def train(
     else:
         worlds = run_folder.world_specs(world)
         run_folder.create(out, config, worlds, seed, perception)
-    name, world_obj = run_folder.world_label(worlds), run_folder.env_world(worlds)
+    name, env_worlds = run_folder.world_label(worlds), run_folder.env_world(worlds)
     perception_path = str(perception) if perception is not None else None
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
 
     # Env, transforms, model, exploration.
-    env = make_train_env(world_obj, perception_path, config.env, device)
+    env = make_train_env(env_worlds, perception_path, config.env, device)
     env.set_seed(seed)
     actor = make_actor(config.hidden).to(device)
     policy, greedy = make_exploration_policy(actor, config)
@@ -121,7 +121,7 @@ def train(
     scheduler = optim.lr_scheduler.StepLR(optimizer, step_size=config.lr_step, gamma=config.lr_gamma)
 
     # Evaluation: a separate plain env, the greedy policy, the fixed state set.
-    test_env = CorridorEnv(world_obj, **{**config.env, "start": "jitter"})
+    test_env = CorridorEnv(env_worlds, **{**config.env, "start": "jitter"})
     greedy_policy = GreedyPolicy(make_perception_transform(perception_path), actor)
     eval_states = collect_eval_states(test_env, greedy_policy, config.eval_states, seed)
 
