@@ -27,10 +27,12 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--iterations", type=int, default=15_000)
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--hidden", type=int, nargs=3, help="control network hidden sizes (default: the preset's)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        result = train(preset(args.preset, iterations=args.iterations), args.world, os.path.join(tmp, "run"),
+        overrides = {"iterations": args.iterations, **({"hidden": tuple(args.hidden)} if args.hidden else {})}
+        result = train(preset(args.preset, **overrides), args.world, os.path.join(tmp, "run"),
                        perception=args.perception, progress=False, threads=args.threads)
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     print(json.dumps({

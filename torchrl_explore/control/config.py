@@ -15,9 +15,11 @@ from typing import Any
 class DQNConfig:
     """Control network, DQN and evaluation schedule."""
 
-    hidden: tuple[int, ...] = (128, 64, 32)
+    hidden: tuple[int, ...] = (64, 64, 32)
     """Sizes of the control network's three fully connected hidden layers. The paper gives three
-    layers; these sizes keep one gradient step under 10 ms on one CPU core (bench_train.py)."""
+    layers, not their sizes; these keep a gradient step near 5 ms on this 2-core CPU, so the
+    paper's 15,000 iterations fit in 5 minutes (bench_train.py: (128, 64, 32) took 78 s per 3,000
+    iterations against 63 s)."""
     iterations: int = 15_000
     """Environment steps of training; one gradient step each once learning starts (paper: 15,000)."""
     batch_size: int = 32

@@ -46,7 +46,8 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--device", default="cpu", help="torch device of the networks")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1; see README, Speed)")
+    parser.add_argument("--threads", type=int, default=2,
+                        help="torch threads (default 2; 1 where other jobs share the CPU, see README, Speed)")
     parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")

@@ -66,7 +66,7 @@ def train(
     progress: bool = True,
     iterations: int | None = None,
     on_iteration: Callable[[int], None] | None = None,
-    threads: int = 1,
+    threads: int = 2,
 ) -> TrainResult:
     """Train the control network on ``world``; ``out`` is the run folder.
 
@@ -83,9 +83,10 @@ def train(
         progress: show a progress bar.
         iterations: with ``resume``, a new total to train to (default: the run's own).
         on_iteration: called with the iteration number at the end of each iteration.
-        threads: torch intra-op threads. 1 by default: the env, the CNN and the update run one
-            after another, and on a small, shared CPU torch's spinning worker threads cost far
-            more than they give (measured in the README's speed section).
+        threads: torch intra-op threads. 2 by default (fastest on a quiet 2-core machine: 55 s
+            per 3,000 iterations against 63 s with 1); where other jobs compete for the cores,
+            use 1: torch's spinning worker threads then cost far more than they give (the CNN
+            took 74 ms per frame with 2 threads against 2 ms with 1, measured here).
     """
     start_time = time.perf_counter()
     out = Path(out)
