@@ -76,16 +76,21 @@ def _xy(info: dict) -> tuple[float, float]:
     return float(info["pose"][0]), float(info["pose"][1])
 
 
-def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int) -> list[Episode]:
+def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int,
+                      progress: bool = False) -> list[Episode]:
     """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts."""
-    return [run_episode(env, policy, max_steps, seed=seed + i) for i in range(episodes)]
+    from tqdm import tqdm
+
+    return [run_episode(env, policy, max_steps, seed=seed + i)
+            for i in tqdm(range(episodes), desc=f"evaluate {env.world.name}", unit="episode", disable=not progress)]
 
 
 def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: int) -> torch.Tensor:
     """Features of ``n`` frames from random points along the route: the fixed set of Fig. 5.
 
-    Collected once per run (seeded), with the env's start mode forced to ``"route"`` so that the
-    set covers straight parts, corners and obstacles alike.
+    Collected once per run (seeded): uniform points of the route with up to 0.2 rad of heading
+    noise, whatever the env's own start mode, so that the set covers straight parts, corners and
+    obstacles alike.
     """
     rng = np.random.default_rng(seed)
     frames = []
@@ -111,17 +116,13 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
     ("jitter" by default, so that the episodes differ; "fixed" repeats one start).
     """
-    from tqdm import tqdm
-
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)
     env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
     policy = GreedyPolicy(perception, actor)
     try:
-        results = [run_episode(env, policy, max_steps, seed=seed + i)
-                   for i in tqdm(range(episodes), desc=f"evaluate {env.world.name}", unit="episode",
-                                 disable=not progress)]
+        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress)
     finally:
         env.close()
     n = len(results)

@@ -145,14 +145,9 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     RNG state comes back under ``"torch_rng"``: set it once the collector is built, so that the
     collector continues with the draws it would have made.
     """
-    latest = out / "checkpoints" / "latest"
-    if not latest.exists():
+    payload = _read_latest(out)
+    if payload is None:
         raise RunFolderError(f"{out} has no checkpoint to resume from")
-    folder = out / "checkpoints" / latest.read_text().strip()
-    try:
-        payload = torch.load(folder / "state.pt", map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise RunFolderError(f"{folder / 'state.pt'} cannot be read: {str(e).splitlines()[0][:200]}") from e
     actor.load_state_dict(payload["actor"])
     loss_module.load_state_dict(payload["loss"])
     optimizer.load_state_dict(payload["optimizer"])
@@ -164,6 +159,18 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     env_state["physics"] = env_state["physics"].numpy().tobytes()
     env.restore_on_next_reset(env_state)
     return payload["state"] | {"torch_rng": payload["torch_rng"], "eval_states": payload["eval_states"]}
+
+
+def _read_latest(out: Path) -> dict | None:
+    """The newest complete checkpoint's ``state.pt`` (weights-only), or None if there is none."""
+    latest = out / "checkpoints" / "latest"
+    if not latest.exists():
+        return None
+    path = out / "checkpoints" / latest.read_text().strip() / "state.pt"
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RunFolderError(f"{path} cannot be read: {str(e).splitlines()[0][:200]}") from e
 
 
 def _numpy_rng_state() -> dict:
@@ -203,12 +210,8 @@ def read_metrics(out: Path) -> dict[str, tuple[list[int], list[float]]]:
 
 def load_tests(out: Path) -> list[dict]:
     """The test episodes (with trajectories) kept in the newest checkpoint."""
-    latest = out / "checkpoints" / "latest"
-    if not latest.exists():
-        return []
-    payload = torch.load(out / "checkpoints" / latest.read_text().strip() / "state.pt",
-                         map_location="cpu", weights_only=True)
-    return payload["state"]["tests"]
+    payload = _read_latest(out)
+    return payload["state"]["tests"] if payload is not None else []
 
 
 # -- the policy file ------------------------------------------------------------------------------
