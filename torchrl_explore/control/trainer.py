@@ -194,9 +194,8 @@ def train(
             if it % config.test_every == 0 or it == config.iterations:
                 tests = run_test_episodes(test_env, greedy_policy, config.test_episodes,
                                           config.test_max_steps, seed=seed * 100_003 + it)
-                _log_tests(log, tests, it)
+                mean_score = _log_tests(log, tests, it)
                 state["tests"].append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
-                mean_score = sum(t.score for t in tests) / len(tests)
                 bar.set_postfix(test_score=f"{mean_score:.1f}")
                 if mean_score > state.get("best_test_score", -math.inf):  # DQN is not monotone: keep the best
                     state["best_test_score"] = mean_score
@@ -252,15 +251,17 @@ def _track_episode(state: dict, data, log, it: int) -> None:
         state["episode_return"], state["episode_steps"] = 0.0, 0
 
 
-def _log_tests(log, tests, it: int) -> None:
+def _log_tests(log, tests, it: int) -> float:
+    """Log the test episodes' means (and the score's spread); returns the mean score."""
     n = len(tests)
-    log.log_scalar("eval/test_score", sum(t.score for t in tests) / n, step=it)
+    scores = [t.score for t in tests]
+    mean = sum(scores) / n
+    log.log_scalar("eval/test_score", mean, step=it)
     log.log_scalar("eval/test_steps", sum(t.steps for t in tests) / n, step=it)
     log.log_scalar("eval/test_distance", sum(t.distance for t in tests) / n, step=it)
     log.log_scalar("eval/test_laps", sum(t.laps for t in tests) / n, step=it)
-    scores = [t.score for t in tests]
-    mean = sum(scores) / n
     log.log_scalar("eval/test_score_std", math.sqrt(sum((s - mean) ** 2 for s in scores) / n), step=it)
+    return mean
 
 
 __all__ = ["TrainResult", "make_train_env", "train"]
