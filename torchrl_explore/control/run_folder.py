@@ -29,7 +29,7 @@ from .. import __version__
 from ..fileio import atomic_path, write_text
 from ..perception.checkpoint import SHIPPED_PERCEPTION, model_from_checkpoint, read_checkpoint
 from ..envs.corridor_env import RANDOM_WORLDS
-from ..worlds import load_world, parse_world
+from ..worlds import parse_world
 from .config import DQNConfig
 from .network import ControlNet, make_actor
 from .replay_checkpoint import ReplayDeltas
@@ -40,12 +40,6 @@ POLICY_VERSION = 1
 
 class RunFolderError(ValueError):
     """A run folder or policy file that cannot be used; the message names the path and why."""
-
-
-def world_specs(world) -> list:
-    """A world argument (name, path, World, "random", or a list of them) as a list of World | "random"."""
-    items = list(world) if isinstance(world, (list, tuple)) else [world]
-    return [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in items]
 
 
 def world_label(specs: list) -> str:

@@ -25,6 +25,7 @@ from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from ..envs import CorridorEnv, make_gym_env
+from ..envs.corridor_env import world_specs
 from ..transforms import make_perception_transform
 from . import run_folder
 from .config import DQNConfig
@@ -98,7 +99,7 @@ def train(
             config = config.replace(iterations=iterations)
         worlds = run_folder.read_worlds(out)
     else:
-        worlds = run_folder.world_specs(world)
+        worlds = world_specs(world)
         run_folder.create(out, config, worlds, seed, perception)
     name, env_worlds = run_folder.world_label(worlds), run_folder.env_world(worlds)
     perception_path = str(perception) if perception is not None else None

@@ -24,6 +24,12 @@ RANDOM_WORLDS = "random"
 """The ``world`` value that draws a new random ring corridor at every reset."""
 
 
+def world_specs(world) -> list:
+    """A world argument (name, path, World, "random", or a list of them) as a list of World | "random"."""
+    items = list(world) if isinstance(world, (list, tuple)) else [world]
+    return [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in items]
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Episode rules and start poses. Reward values are the paper's Table 2."""
@@ -153,11 +159,10 @@ class CorridorEnv(gym.Env):
             config = EnvConfig(**(asdict(config) | overrides))
         # A list of worlds: one is drawn per episode; RANDOM_WORLDS: a new random corridor
         # (worlds/generate.py) at every reset.
-        specs = list(world) if isinstance(world, (list, tuple)) else [world]
-        if not specs:
+        self._world_choices = world_specs(world)
+        if not self._world_choices:
             raise ValueError("CorridorEnv needs at least one world")
-        self._world_choices = [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in specs]
-        self.varying_world = len(specs) > 1 or RANDOM_WORLDS in self._world_choices
+        self.varying_world = len(self._world_choices) > 1 or RANDOM_WORLDS in self._world_choices
         self._sim_args = (robot, camera, sim, render_mode == "human")
         self.config = config
         self.render_mode = render_mode

@@ -20,9 +20,9 @@ from tqdm import tqdm
 
 from ..datasets.messages import LABEL_NAMES
 from ..datasets.recorder import DEFAULT_CHUNK_SIZE, Recorder
-from ..envs.corridor_env import RANDOM_WORLDS, TURN_SIGN, CorridorEnv, EnvConfig
+from ..envs.corridor_env import RANDOM_WORLDS, TURN_SIGN, CorridorEnv, EnvConfig, world_specs
 from ..sim import CameraConfig, RobotConfig, SimConfig
-from ..worlds import World, load_world
+from ..worlds import World
 from .expert import Expert, ExpertConfig
 from .keyboard import HELP, KeyboardLabeller, KeyReader
 
@@ -93,8 +93,7 @@ def run_teleop(worlds: str | os.PathLike | list, labeller: str = "expert", steps
     if not 0.0 <= drive_noise < 1.0:
         raise ValueError(f"drive_noise must be in [0, 1), got {drive_noise}")
     noise = np.random.default_rng(seed)
-    worlds = [w if w == RANDOM_WORLDS else load_world(w)
-              for w in (worlds if isinstance(worlds, (list, tuple)) else [worlds])]
+    worlds = world_specs(worlds)
     robot, camera, sim = RobotConfig(), CameraConfig(), SimConfig()
     shares = [steps // len(worlds) + (i < steps % len(worlds)) for i in range(len(worlds))]
     described = ({"kind": "keyboard", "keys": HELP} if labeller == "keyboard" else
