@@ -10,6 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
+from .collection import Scale, WorkerError
 from .config import PRESETS, DQNConfig, preset
 from .trainer import TrainResult, train
 
@@ -36,7 +37,9 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=default_preset,
                         help=f"DQN settings (default: {default_preset})")
-    parser.add_argument("--iterations", type=int, help="training iterations (default: the preset's)")
+    parser.add_argument("--iterations", type=int,
+                        help="training iterations: env frames of all workers together, one gradient step each "
+                             "(default: the preset's)")
     parser.add_argument("--out", help=f"run folder (default: runs/{world}-<preset>-seed<seed>)")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     parser.add_argument("--world", nargs="+", default=[world], metavar="WORLD",
@@ -52,6 +55,13 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
     parser.add_argument("--no-plots", action="store_true", help="skip writing the PNG plots")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="simulator processes stepping at once (ParallelEnv; the CNN runs batched in this "
+                             "process); each batch is N frames, still one gradient step per frame (default 1)")
+    parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                        help="collect with TorchRL's Ray collectors, --workers of them: on a local cluster "
+                             "started for the run, or on the cluster at ADDRESS (e.g. auto, HOST:6379); "
+                             "needs pip install 'torchrl_explore[ray]'")
     return parser
 
 
@@ -60,9 +70,10 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
     parser = build_parser(world, default_preset, description)
     args = parser.parse_args(argv)
     try:
+        scale = Scale(args.workers, args.ray)
         if args.resume:
             result = train(None, None, args.resume, resume=True, device=args.device, logger=args.logger,
-                           iterations=args.iterations, threads=args.threads)
+                           iterations=args.iterations, threads=args.threads, scale=scale)
         else:
             overrides = parse_overrides(args.set)
             if args.iterations is not None:
@@ -72,9 +83,11 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
             config = preset(args.preset, **overrides)
             out = args.out or f"runs/{'+'.join(Path(w).stem for w in args.world)}-{args.preset}-seed{args.seed}"
             result = train(config, args.world, out, seed=args.seed, perception=args.perception,
-                           device=args.device, logger=args.logger, threads=args.threads)
+                           device=args.device, logger=args.logger, threads=args.threads, scale=scale)
     except (ValueError, FileNotFoundError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    except WorkerError as exc:
+        parser.exit(1, f"{parser.prog}: error: {exc}\n")
     if args.logger != "csv":
         print("plots are drawn from the CSV metrics; with --logger tensorboard, open TensorBoard on the run folder")
     elif not args.no_plots:

@@ -107,8 +107,10 @@ def save_checkpoint(out: Path, state: dict, eval_states: torch.Tensor, *, actor,
     deltas = ReplayDeltas(out / "replay")
     replay = deltas.save(buffer, since=state.get("replay_saved", 0))
     state["replay_saved"] = replay["write_count"]
-    env_state = env.get_state()
-    env_state["physics"] = torch.frombuffer(bytearray(env_state["physics"]), dtype=torch.uint8)
+    env_state = None  # env=None: the episodes run in worker processes and start again on resume
+    if env is not None:
+        env_state = env.get_state()
+        env_state["physics"] = torch.frombuffer(bytearray(env_state["physics"]), dtype=torch.uint8)
     payload = {
         "state": state,
         "eval_states": eval_states,
@@ -150,8 +152,9 @@ def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, gree
     ReplayDeltas(out / "replay").load(buffer, payload["replay"])
     _set_numpy_rng_state(payload["numpy_rng"])
     env_state = payload["env"]
-    env_state["physics"] = env_state["physics"].numpy().tobytes()
-    env.restore_on_next_reset(env_state)
+    if env is not None and env_state is not None:  # None on either side: the episode starts anew
+        env_state["physics"] = env_state["physics"].numpy().tobytes()
+        env.restore_on_next_reset(env_state)
     return payload["state"] | {"torch_rng": payload["torch_rng"], "eval_states": payload["eval_states"]}
 
 

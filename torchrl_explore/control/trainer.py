@@ -1,7 +1,10 @@
 """The DQN pipeline: TorchRL collector -> replay buffer -> DQNLoss, with the paper's evaluation.
 
 One iteration is one environment step and (once the buffer holds ``learning_starts``
-transitions) one gradient step, as in the paper. Every ``q_every`` iterations the mean Q-values
+transitions) one gradient step, as in the paper. With ``Scale(workers=N)`` a collector batch
+holds N frames, one per simulator worker, and each is still one iteration with its gradient
+step (control/collection.py), so runs with any number of workers compare at the same number of
+gradient steps. Every ``q_every`` iterations the mean Q-values
 of a fixed state set are logged (Fig. 5), every ``test_every`` iterations greedy test episodes
 run (Fig. 6), and every ``checkpoint_every`` iterations a checkpoint is written from which
 ``resume`` continues bit for bit.
@@ -14,11 +17,11 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import torch
 from torch import optim
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.record.loggers import get_logger
@@ -28,6 +31,7 @@ from ..envs import CorridorEnv, make_gym_env
 from ..envs.corridor_env import world_specs
 from ..transforms import make_perception_transform
 from . import run_folder
+from .collection import Scale, WorkerError, frames, make_collector, simulators
 from .config import DQNConfig
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
 from .loss import loss_value, make_loss
@@ -49,9 +53,13 @@ class TrainResult:
     """Seconds spent collecting, sampling, updating, evaluating and checkpointing (this session)."""
 
 
-def make_train_env(world, perception, env_overrides: dict, device="cpu") -> TransformedEnv:
-    """GymEnv of the world with the frozen perception Compose; the raw depth is dropped."""
-    base = make_gym_env(world, device=device, **env_overrides)
+def make_train_env(world, perception, env_overrides: dict, device="cpu", workers: int = 1) -> TransformedEnv:
+    """GymEnv of the world with the frozen perception Compose; the raw depth is dropped.
+
+    With ``workers`` > 1 the simulators run in a ``ParallelEnv`` and the transform on top of it, so
+    the CNN runs once per step on the whole batch, in this process.
+    """
+    base = simulators(partial(make_gym_env, world, device=device, **env_overrides), workers)
     return TransformedEnv(base, make_perception_transform(perception, del_keys=True))
 
 
@@ -68,6 +76,7 @@ def train(
     iterations: int | None = None,
     on_iteration: Callable[[int], None] | None = None,
     threads: int = 2,
+    scale: Scale = Scale(),
 ) -> TrainResult:
     """Train the control network on ``world``; ``out`` is the run folder.
 
@@ -88,6 +97,13 @@ def train(
             per 3,000 iterations against 63 s with 1); where other jobs compete for the cores,
             use 1: torch's spinning worker threads then cost far more than they give (the CNN
             took 74 ms per frame with 2 threads against 2 ms with 1, measured here).
+        scale: simulator workers and Ray (control/collection.py); not part of the run's config,
+            so a resume may use another. Only the single-process layout checkpoints its running
+            episode: with workers, a resumed run starts new episodes (reseeded by the iteration).
+
+    Raises:
+        WorkerError: a simulator worker or Ray collector died; the message names it and the
+            intact checkpoint to resume from.
     """
     start_time = time.perf_counter()
     out = Path(out)
@@ -107,8 +123,10 @@ def train(
     torch.manual_seed(seed)
 
     # Env, transforms, model, exploration.
-    env = make_train_env(env_worlds, perception_path, config.env, device)
-    env.set_seed(seed)
+    make_env = partial(make_train_env, env_worlds, perception_path, config.env, device)
+    env = None if scale.ray else make_env(workers=scale.workers)  # Ray's collectors build their own
+    if env is not None:
+        env.set_seed(seed)
     actor = make_actor(config.hidden).to(device)
     policy, greedy = make_exploration_policy(actor, config)
 
@@ -127,23 +145,22 @@ def train(
     greedy_policy = GreedyPolicy(make_perception_transform(perception_path), actor)
     eval_states = collect_eval_states(test_env, greedy_policy, config.eval_states, seed)
 
-    state = {"iteration": 0, "episode_return": 0.0, "episode_steps": 0, "tests": []}
+    state = {"iteration": 0, "tests": []}
     if resume:
         state = run_folder.load_checkpoint(
             out, actor=actor, loss_module=loss_module, optimizer=optimizer, scheduler=scheduler,
-            greedy=greedy, buffer=buffer, env=_corridor(env),
+            greedy=greedy, buffer=buffer, env=_corridor(env) if scale.exact_resume else None,
         )
         eval_states = state.pop("eval_states")
         rng = state.pop("torch_rng")
+    env_seed = seed if scale.exact_resume else seed + state["iteration"]  # new episodes on a resume
+    if env is not None and env_seed != seed:
+        env.set_seed(env_seed)
+    _episode_trackers(state, scale)
     run_folder.truncate_metrics(out, state["iteration"])  # drop rows logged after that checkpoint
 
-    # total_frames=-1: the loop stops itself, so the collector never closes the env before the
-    # final checkpoint has saved its episode.
-    collector = Collector(
-        env, policy, frames_per_batch=1, total_frames=-1, device=device,
-        init_random_frames=max(config.learning_starts - state["iteration"], 0),
-        auto_register_policy_transforms=False,
-    )
+    collector = make_collector(env, make_env, policy, scale, seed=env_seed, device=device,
+                               init_random_frames=max(config.learning_starts - state["iteration"], 0))
     if resume:
         torch.set_rng_state(rng)  # after building the collector, which draws while it sets up
 
@@ -174,19 +191,18 @@ def train(
                unit="it", disable=not progress)
     try:
         clock[0] = time.perf_counter()
-        batches = collector if state["iteration"] < config.iterations else ()  # resuming a finished run
-        for data in batches:
+        batches = frames(collector, env) if state["iteration"] < config.iterations else ()  # a finished run
+        for worker, data in batches:
             it = state["iteration"] = state["iteration"] + 1
-            buffer.extend(data.reshape(-1))
+            buffer.extend(data)
             greedy.step(data.numel())
-            _track_episode(state, data, log, it)
+            _track_episode(state, data, log, it, worker)
             lap("collect")
             if len(buffer) >= max(config.learning_starts, config.batch_size):
                 batch = buffer.sample()
                 lap("sample")
                 log.log_scalar("train/loss", update(batch), step=it)
                 log.log_scalar("train/lr", scheduler.get_last_lr()[0], step=it)
-                collector.update_policy_weights_()
                 lap("update")
             log.log_scalar("train/epsilon", greedy.eps.item(), step=it)
             if it % config.q_every == 0:
@@ -208,7 +224,7 @@ def train(
                 run_folder.save_checkpoint(
                     out, state, eval_states, actor=actor, loss_module=loss_module,
                     optimizer=optimizer, scheduler=scheduler, greedy=greedy, buffer=buffer,
-                    env=_corridor(env),
+                    env=_corridor(env) if scale.exact_resume else None,
                 )
                 lap("checkpoint")
             bar.update(1)
@@ -216,6 +232,9 @@ def train(
                 on_iteration(it)
             if it >= config.iterations:
                 break
+    except WorkerError as e:
+        raise WorkerError(f"{e}; stopped at iteration {state['iteration']}, {_last_checkpoint(out)}: "
+                          f"resume with --resume {out}") from e
     finally:
         bar.close()
         collector.shutdown()
@@ -243,13 +262,28 @@ def _corridor(env: TransformedEnv) -> CorridorEnv:
     return env.base_env._env.unwrapped
 
 
-def _track_episode(state: dict, data, log, it: int) -> None:
-    state["episode_return"] += data["next", "reward"].sum().item()
-    state["episode_steps"] += 1
+def _last_checkpoint(out: Path) -> str:
+    latest = out / "checkpoints" / "latest"
+    return f"its last checkpoint ({latest.read_text().strip()}) is intact" if latest.exists() else "no checkpoint yet"
+
+
+def _episode_trackers(state: dict, scale: Scale) -> None:
+    """One running-episode return and length per worker. A checkpoint holds the episodes only
+    for the single-process layout; with workers the episodes start again, and so do their
+    trackers (also when the checkpoint came from another number of workers)."""
+    returns, steps = state.get("episode_return"), state.get("episode_steps")
+    if not scale.exact_resume or not isinstance(returns, list) or len(returns) != scale.workers:
+        returns, steps = [0.0] * scale.workers, [0] * scale.workers
+    state["episode_return"], state["episode_steps"] = returns, steps
+
+
+def _track_episode(state: dict, data, log, it: int, worker: int) -> None:
+    state["episode_return"][worker] += data["next", "reward"].sum().item()
+    state["episode_steps"][worker] += 1
     if data["next", "done"].any():
-        log.log_scalar("train/episode_score", state["episode_return"], step=it)
-        log.log_scalar("train/episode_steps", state["episode_steps"], step=it)
-        state["episode_return"], state["episode_steps"] = 0.0, 0
+        log.log_scalar("train/episode_score", state["episode_return"][worker], step=it)
+        log.log_scalar("train/episode_steps", state["episode_steps"][worker], step=it)
+        state["episode_return"][worker], state["episode_steps"][worker] = 0.0, 0
 
 
 def _log_tests(log, tests, it: int) -> float:

@@ -1,0 +1,175 @@
+"""Throughput with more simulator workers: processes (ParallelEnv) and Ray. Prints JSON.
+
+    python benchmarks/bench_scale.py                              # 1 and 2 workers, process and Ray
+    python benchmarks/bench_scale.py --workers 1 2 4 --steps 2000 --backends process
+    python benchmarks/bench_scale.py --learning 3000              # + test scores after 3000 gradient steps
+
+For each layout, in a fresh process (so that peak memory is its own):
+
+- ``env_steps_per_s``: the trainer's collector alone (env step, frozen CNN, policy) over
+  ``--steps`` frames, after a warm-up.
+- ``updates_per_s``: the trainer itself for ``--steps`` iterations (one env frame and one
+  gradient step each), counting collection, sampling and updates (``split_s``) but not the
+  test episodes and checkpoints, which do not depend on the layout.
+- ``peak_rss_mb``: the main process's peak resident set, and the largest simulator worker's
+  (ParallelEnv children) or Ray collector actor's.
+
+``--learning N`` also trains the tuned preset for N iterations with each number of workers
+(process backend) and reports the greedy test scores: runs with workers compare at the same
+number of gradient steps, since each frame is one gradient step whatever the layout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_explore.control import run_folder
+from torchrl_explore.control.collection import Scale, make_collector
+from torchrl_explore.control.config import preset
+from torchrl_explore.control.network import make_actor, make_exploration_policy
+from torchrl_explore.control.trainer import make_train_env, train
+
+WARMUP_FRAMES = 20
+
+
+def measure(backend: str, workers: int, steps: int, world: str, threads: int) -> dict:
+    """One layout's collection and training throughput and memory (run in its own process)."""
+    torch.set_num_threads(threads)
+    scale = Scale(workers, "local" if backend == "ray" else None)
+    config = preset("paper", iterations=steps, q_every=steps, test_every=steps, test_episodes=1,
+                    test_max_steps=5, checkpoint_every=steps, eval_states=4)
+    policy, _ = make_exploration_policy(make_actor(config.hidden), config)
+    make_env = _env_factory(world, config)
+    env = None if scale.ray else make_env(workers=workers)
+    collector = make_collector(env, make_env, policy, scale, seed=0, init_random_frames=0, device="cpu")
+    frames, start = 0, None
+    for data in collector:
+        frames += data.numel()
+        if start is None and frames >= WARMUP_FRAMES:
+            frames, start = 0, time.perf_counter()
+        elif start is not None and frames >= steps:
+            break
+    env_steps_per_s = frames / (time.perf_counter() - start)
+    actor_rss = _ray_actor_peak_rss_mb() if scale.ray else None
+    collector.shutdown()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(config, world, Path(tmp) / "run", progress=False, threads=threads, scale=scale)
+    learner_s = sum(result.timings[k] for k in ("collect", "sample", "update"))
+    worker_rss = actor_rss if scale.ray else (
+        resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024 if workers > 1 else None)
+    return {
+        "backend": backend,
+        "workers": workers,
+        "env_steps_per_s": round(env_steps_per_s, 1),
+        "updates_per_s": round(result.iterations / learner_s, 1),
+        "split_s": {k: round(v, 2) for k, v in result.timings.items()},
+        "peak_rss_mb": {"main": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                        "largest_worker": None if worker_rss is None else round(worker_rss, 1)},
+    }
+
+
+def _env_factory(world: str, config):
+    from functools import partial
+
+    from torchrl_explore.envs.corridor_env import world_specs
+
+    return partial(make_train_env, run_folder.env_world(world_specs(world)), None, config.env, "cpu", False)
+
+
+def _ray_actor_peak_rss_mb() -> float | None:
+    """The largest peak RSS (VmHWM) of this machine's Ray collector actor processes."""
+    peaks = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and b"Collector" in (proc / "cmdline").read_bytes().split(b"\0")[0]:
+                status = (proc / "status").read_text()
+                peaks.append(int(status.split("VmHWM:")[1].split()[0]) / 1024)
+        except (OSError, IndexError):
+            continue
+    return max(peaks, default=None)
+
+
+def learning(workers: int, iterations: int, world: str, threads: int, seed: int) -> dict:
+    """Greedy test scores of the tuned preset after ``iterations`` frames = gradient steps."""
+    config = preset("tuned", iterations=iterations)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(config, world, Path(tmp) / "run", seed=seed, progress=False, threads=threads,
+                       scale=Scale(workers))
+        scores = run_folder.read_metrics(result.run_dir)["eval/test_score"]
+    return {"workers": workers, "iterations": result.iterations, "seconds": round(result.seconds, 1),
+            "test_scores": dict(zip(scores[0], [round(s, 1) for s in scores[1]]))}
+
+
+def _in_subprocess(*args: str) -> dict:
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        return {"args": list(args), "error": (out.stderr.strip().splitlines() or ["?"])[-1]}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--backends", nargs="+", choices=("process", "ray"), default=["process", "ray"])
+    parser.add_argument("--steps", type=int, default=1000, help="frames per measurement (collection and training)")
+    parser.add_argument("--world", default="circular_corridor")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads of the main process (1: the simulators need the other cores)")
+    parser.add_argument("--learning", type=int, metavar="ITERATIONS",
+                        help="also compare test scores after this many iterations, per number of workers")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the --learning runs")
+    parser.add_argument("--one", nargs=2, metavar=("BACKEND", "WORKERS"), help=argparse.SUPPRESS)
+    parser.add_argument("--one-learning", type=int, metavar="WORKERS", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(measure(args.one[0], int(args.one[1]), args.steps, args.world, args.threads)))
+        return
+    if args.one_learning:
+        print(json.dumps(learning(args.one_learning, args.learning, args.world, args.threads, args.seed)))
+        return
+
+    load_at_start = [round(x, 2) for x in os.getloadavg()]  # other jobs on the machine skew every number
+    common = ["--steps", str(args.steps), "--world", args.world, "--threads", str(args.threads)]
+    layouts = []
+    for backend in args.backends:
+        if backend == "ray":
+            try:
+                import ray  # noqa: F401
+            except ImportError:
+                layouts.append({"backend": "ray", "skipped": "ray is not installed: pip install 'torchrl_explore[ray]'"})
+                continue
+        layouts += [_in_subprocess("--one", backend, str(n), *common) for n in args.workers]
+    for layout in layouts:
+        base = next((x for x in layouts if x.get("backend") == layout.get("backend") and x.get("workers") == 1
+                     and "env_steps_per_s" in x), None)
+        if base is not None and "env_steps_per_s" in layout:
+            layout["env_speedup_vs_1"] = round(layout["env_steps_per_s"] / base["env_steps_per_s"], 2)
+    report = {
+        "benchmark": "scale",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "load_average_at_start": load_at_start,
+        "world": args.world,
+        "steps": args.steps,
+        "torch_threads": args.threads,
+        "layouts": layouts,
+    }
+    if args.learning:
+        report["learning"] = [_in_subprocess("--one-learning", str(n), "--learning", str(args.learning),
+                                             "--seed", str(args.seed), *common) for n in args.workers]
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
