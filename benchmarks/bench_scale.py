@@ -11,6 +11,8 @@ For each layout, in a fresh process (so that peak memory is its own):
 - ``updates_per_s``: the trainer itself for ``--steps`` iterations (one env frame and one
   gradient step each), counting collection, sampling and updates (``split_s``) but not the
   test episodes and checkpoints, which do not depend on the layout.
+- ``cpu_ms_per_frame``: CPU time per frame of the main process (CNN, policy, collector) and
+  of all workers together (simulation): on a shared machine these move less than the rates.
 - ``peak_rss_mb``: the main process's peak resident set, and the largest simulator worker's
   (ParallelEnv children) or Ray collector actor's.
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import resource
@@ -58,9 +61,12 @@ def measure(backend: str, workers: int, steps: int, world: str, threads: int) ->
         frames += data.numel()
         if start is None and frames >= WARMUP_FRAMES:
             frames, start = 0, time.perf_counter()
+            main_cpu, worker_cpu = time.process_time(), _cpu_s(_worker_pids(scale.ray is not None))
         elif start is not None and frames >= steps:
             break
     env_steps_per_s = frames / (time.perf_counter() - start)
+    cpu_ms_per_frame = {"main": round(1000 * (time.process_time() - main_cpu) / frames, 2),
+                        "workers": round(1000 * (_cpu_s(_worker_pids(scale.ray is not None)) - worker_cpu) / frames, 2)}
     actor_rss = _ray_actor_peak_rss_mb() if scale.ray else None
     collector.shutdown()
 
@@ -73,6 +79,7 @@ def measure(backend: str, workers: int, steps: int, world: str, threads: int) ->
         "backend": backend,
         "workers": workers,
         "env_steps_per_s": round(env_steps_per_s, 1),
+        "cpu_ms_per_frame": cpu_ms_per_frame,
         "updates_per_s": round(result.iterations / learner_s, 1),
         "split_s": {k: round(v, 2) for k, v in result.timings.items()},
         "peak_rss_mb": {"main": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -88,16 +95,42 @@ def _env_factory(world: str, config):
     return partial(make_train_env, run_folder.env_world(world_specs(world)), None, config.env, "cpu", False)
 
 
-def _ray_actor_peak_rss_mb() -> float | None:
-    """The largest peak RSS (VmHWM) of this machine's Ray collector actor processes."""
-    peaks = []
+def _worker_pids(ray: bool) -> list[int]:
+    """The simulator processes: ParallelEnv's children, or this machine's Ray collector actors."""
+    if not ray:
+        return [p.pid for p in multiprocessing.active_children()]
+    pids = []
     for proc in Path("/proc").iterdir():
         try:
             if proc.name.isdigit() and b"Collector" in (proc / "cmdline").read_bytes().split(b"\0")[0]:
-                status = (proc / "status").read_text()
-                peaks.append(int(status.split("VmHWM:")[1].split()[0]) / 1024)
-        except (OSError, IndexError):
+                pids.append(int(proc.name))
+        except OSError:
             continue
+    return pids
+
+
+def _cpu_s(pids: list[int]) -> float:
+    """User + system CPU seconds of these processes so far (CPU time, unlike wall time, is
+    little changed by other jobs on the machine)."""
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def _ray_actor_peak_rss_mb() -> float | None:
+    """The largest peak RSS (VmHWM) of this machine's Ray collector actor processes."""
+    peaks = []
+    for pid in _worker_pids(ray=True):
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            continue
+        peaks.append(int(status.split("VmHWM:")[1].split()[0]) / 1024)
     return max(peaks, default=None)
 
 
