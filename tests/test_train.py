@@ -54,7 +54,7 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
                      "--episodes", "2", "--max-steps", "5", "--json", str(report_path)]) == 0
     report = json.loads(report_path.read_text())
     assert report["world"] == "room" and len(report["episodes"]) == 2
-    assert set(report["episodes"][0]) == {"score", "steps", "cause", "distance", "laps"}
+    assert set(report["episodes"][0]) == {"score", "steps", "cause", "distance", "laps", "route_fraction"}
     assert report["mean_steps"] == sum(e["steps"] for e in report["episodes"]) / 2
     assert all(e["cause"] == "time_limit" or e["steps"] <= 5 for e in report["episodes"])
 
@@ -129,3 +129,27 @@ def test_unavailable_logger_fails_before_writing(tmp_path, perception):
         train(preset("paper", **TINY), "straight_corridor", tmp_path / "tb", perception=perception,
               logger="tensorboard", progress=False)
     assert not (tmp_path / "tb").exists()
+
+
+def test_finetune_perception_trains_the_cnn_and_ships_it_in_the_policy(tmp_path, perception):
+    from torchrl_explore.perception.checkpoint import load_checkpoint
+
+    run = tmp_path / "ft"
+    config = preset("tuned", **{**TINY, "finetune_perception": True, "lr": 1e-3})
+    train(config, "straight_corridor", run, perception=perception, progress=False)
+    assert run_folder.read_config(run)["dqn"]["finetune_perception"] is True
+    assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1
+    start = load_checkpoint(perception).state_dict()
+    frozen_policy, tuned_policy = (run_folder.load_policy(p) for p in (_frozen_policy(tmp_path, perception), run / "policy.pt"))
+    tuned = tuned_policy[0][1].model.state_dict()  # the PerceptionTransform's CNN
+    assert any(not torch.equal(start[k], tuned[k]) for k in start if k.startswith("trunk")), "the CNN did not train"
+    assert all(torch.equal(start[k], v) for k, v in frozen_policy[0][1].model.state_dict().items())
+    # the fine-tuned policy reads depth like any other: through the evaluate command
+    assert cli_main(["evaluate", "--policy", str(run / "policy.pt"), "--world", "straight_corridor",
+                     "--episodes", "1", "--max-steps", "3"]) == 0
+
+
+def _frozen_policy(tmp_path, perception):
+    run = tmp_path / "frozen"
+    train(preset("tuned", **{**TINY, "iterations": 10}), "straight_corridor", run, perception=perception, progress=False)
+    return run / "policy.pt"

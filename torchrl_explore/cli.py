@@ -51,19 +51,29 @@ def _demo(args) -> None:
 def _evaluate(args) -> None:
     import json
 
-    from .control.evaluation import evaluate_policy
+    import torch
+
+    from .control.results import evaluate_many, markdown_table, summarise
     from .fileio import write_text
 
-    report = evaluate_policy(args.policy, args.world, args.episodes, args.max_steps, args.seed, args.start)
-    for i, ep in enumerate(report["episodes"]):
-        print(f"episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
-              f"distance {ep['distance']:.2f} m, laps {ep['laps']}")
-    survived = sum(ep["cause"] == "time_limit" for ep in report["episodes"])
-    print(f"{report['world']}: mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
-          f"{survived}/{len(report['episodes'])} survived {args.max_steps} steps")
+    torch.set_num_threads(args.threads)
+    reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start)
+    for report in reports:
+        print(f"{report['policy']} on {report['world']}:")
+        for i, ep in enumerate(report["episodes"]):
+            print(f"  episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
+                  f"distance {ep['distance']:.2f} m, laps {ep['laps']}")
+        survived = sum(ep["cause"] == "time_limit" for ep in report["episodes"])
+        print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
+              f"{survived}/{len(report['episodes'])} survived {args.max_steps} steps")
+    table = markdown_table(summarise(reports))
+    print(table)
     if args.json:
-        write_text(args.json, json.dumps(report, indent=2))
+        write_text(args.json, json.dumps(reports[0] if len(reports) == 1 else reports, indent=2))
         print(f"wrote {args.json}")
+    if args.markdown:
+        write_text(args.markdown, table + "\n")
+        print(f"wrote {args.markdown}")
 
 
 def _plot(args) -> None:
@@ -146,15 +156,24 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="folder for trajectory.png and summary.json")
     demo.set_defaults(func=_demo)
 
-    ev = sub.add_parser("evaluate", help="run greedy episodes of a policy file in a world")
-    ev.add_argument("--policy", required=True, help="policy.pt of a run, or data/policies/<world>.pt")
-    ev.add_argument("--world", required=True, help="built-in name or world file path")
+    ev = sub.add_parser("evaluate", help="run greedy episodes of policy files in worlds; print the results table",
+                        description="Greedy episodes of each policy in each world, then a Markdown table with one "
+                                    "row per policy group (file names that differ only by a -s<seed> suffix) "
+                                    "and world: mean ± std over the seeds.")
+    ev.add_argument("--policy", required=True, nargs="+",
+                    help="policy files: RUN/policy.pt, data/policies/<world>.pt, data/policies/seeds/*.pt")
+    ev.add_argument("--world", nargs="*", default=[],
+                    help="built-in names, world files or 'random' (default: each policy's own training world)")
     ev.add_argument("--episodes", type=int, default=5)
     ev.add_argument("--max-steps", type=int, default=1000, help="an episode that lasts this long survived")
     ev.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i")
     ev.add_argument("--start", choices=("fixed", "jitter", "route"), default="jitter",
                     help="start poses: the world's own, jittered (default), or anywhere on the route")
-    ev.add_argument("--json", help="write the per-episode report here")
+    ev.add_argument("--json", help="write the per-episode report(s) here")
+    ev.add_argument("--markdown", help="write the results table here")
+    ev.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: one frame at a time gains nothing from more, and "
+                         "spinning threads cost a lot where other jobs share the CPU)")
     ev.set_defaults(func=_evaluate)
 
     from .perception.cli import (

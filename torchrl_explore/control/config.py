@@ -70,6 +70,11 @@ class DQNConfig:
     """Test episodes are cut off here, so that a good policy does not stall training."""
     checkpoint_every: int = 300
     """Write a resumable checkpoint every this many iterations (paper: 300)."""
+    finetune_perception: bool = False
+    """Train the perception CNN's conv stages end to end by the DQN loss (the paper's future work),
+    starting from the perception checkpoint, instead of keeping them frozen. The replay buffer then
+    holds preprocessed depth frames (the same size as the feature maps), and every gradient step
+    runs the CNN on the batch: about 10x slower per iteration on a CPU."""
     env: dict = field(default_factory=dict)
     """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
 

@@ -21,20 +21,25 @@ class GreedyPolicy:
     """Depth frame -> command, through the perception transform and the greedy Q-value actor.
 
     Args:
-        perception: the Compose of :func:`~torchrl_explore.transforms.make_perception_transform`.
-        actor: a Q-value actor reading ``features``.
+        perception: the transform that makes the actor's input from a ``depth`` frame: the
+            Compose of :func:`~torchrl_explore.transforms.make_perception_transform`, or for an
+            end-to-end actor just :class:`~torchrl_explore.transforms.DepthPreprocess`.
+        actor: a Q-value actor; it reads its one in key (``features`` or ``depth``).
     """
 
     def __init__(self, perception, actor):
         self.perception = perception
         self.actor = actor
+        self.key = actor.in_keys[0]
 
+    @torch.no_grad()
     def features(self, depth: np.ndarray) -> torch.Tensor:
-        return self.perception(TensorDict({"depth": torch.as_tensor(depth)}, []))["features"]
+        """The actor's input for one frame (the CNN maps, or the preprocessed frame)."""
+        return self.perception(TensorDict({"depth": torch.as_tensor(depth)}, []))[self.key]
 
     @torch.no_grad()
     def __call__(self, depth: np.ndarray) -> int:
-        td = TensorDict({"features": self.features(depth)}, [])
+        td = TensorDict({self.key: self.features(depth)}, [])
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             return int(self.actor(td)["action"])
 
@@ -48,6 +53,8 @@ class Episode:
     cause: str
     distance: float
     laps: int
+    route_fraction: float = 0.0
+    """Progress along the route over its length: >= 1 a full lap (loops), or the end reached."""
     trajectory: list = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
@@ -68,7 +75,8 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
         if terminated or truncated:
             break
     cause = info["cause"] or "time_limit"  # cut off by max_steps: it survived
-    return Episode(score, step, cause, float(info["distance"]), int(info["laps"]), trajectory)
+    return Episode(score, step, cause, float(info["distance"]), int(info["laps"]),
+                   float(info["progress"]) / env.route.length, trajectory)
 
 
 def _xy(info: dict) -> tuple[float, float]:
@@ -105,7 +113,7 @@ def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: in
 @torch.no_grad()
 def mean_q(actor, states: torch.Tensor) -> list[float]:
     """Mean Q-value of each command (left, forward, right) over the state set."""
-    td = actor(TensorDict({"features": states}, [states.shape[0]]))
+    td = actor(TensorDict({actor.in_keys[0]: states}, [states.shape[0]]))
     return td["action_value"].mean(0).tolist()
 
 
@@ -128,6 +136,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     n = len(results)
     return {
         "world": env.world.name,
+        "loop": env.world.loop,
         "policy": str(policy_path),
         "trained_on": meta["world"],
         "start": start,

@@ -1,7 +1,13 @@
-"""The control network of the paper's Fig. 2, as a TorchRL Q-value actor with epsilon-greedy."""
+"""The control network of the paper's Fig. 2, as a TorchRL Q-value actor with epsilon-greedy.
+
+By default the actor reads the frozen CNN's feature maps (the paper). With end-to-end fine-tuning
+(the paper's future work, ``DQNConfig.finetune_perception``) the actor holds a trainable copy of
+the CNN's convolutional stages and reads the preprocessed depth frame instead.
+"""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -10,6 +16,7 @@ from torch import nn
 from torchrl.data import Categorical
 from torchrl.modules import EGreedyModule, QValueActor
 
+from ..perception.model import PerceptionNet
 from .config import DQNConfig
 
 FEATURE_SHAPE = (64, 15, 20)
@@ -39,14 +46,52 @@ class ControlNet(nn.Module):
         return self.mlp(features.flatten(-len(self.feature_shape)))
 
 
+class EndToEndNet(nn.Module):
+    """Preprocessed depth (..., 1, 120, 160) -> the perception CNN's conv stages -> :class:`ControlNet`.
+
+    The DQN loss then trains the CNN too. Only ``perception.features`` is used: the CNN's own
+    command head is not part of the Q-function.
+    """
+
+    def __init__(self, perception: PerceptionNet, control: ControlNet):
+        super().__init__()
+        self.perception = perception.train().requires_grad_(True)
+        self.control = control
+
+    def forward(self, depth: torch.Tensor) -> torch.Tensor:
+        lead = depth.shape[:-3]
+        features = self.perception.features(depth.reshape(-1, *depth.shape[-3:]))
+        return self.control(features.reshape(*lead, *features.shape[1:]))
+
+
 def action_spec() -> Categorical:
     """The categorical spec of the three commands (0 left, 1 forward, 2 right)."""
     return Categorical(N_ACTIONS)
 
 
-def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, in_key: str = "features") -> QValueActor:
-    """The greedy Q-value actor: reads ``in_key``, writes ``action_value`` and a categorical ``action``."""
-    return QValueActor(ControlNet(hidden), in_keys=[in_key], spec=action_spec())
+def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None) -> QValueActor:
+    """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
+
+    Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
+    :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
+    :class:`~torchrl_explore.transforms.DepthPreprocess` output).
+    """
+    if perception is None:
+        return QValueActor(ControlNet(hidden), in_keys=["features"], spec=action_spec())
+    net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape))
+    return QValueActor(net, in_keys=["depth"], spec=action_spec())
+
+
+def control_net(actor: QValueActor) -> ControlNet:
+    """The :class:`ControlNet` inside an actor of :func:`make_actor`."""
+    net = actor.module[0].module
+    return net.control if isinstance(net, EndToEndNet) else net
+
+
+def finetuned_perception(actor: QValueActor) -> PerceptionNet | None:
+    """The actor's trainable CNN, or ``None`` for an actor on frozen features."""
+    net = actor.module[0].module
+    return net.perception if isinstance(net, EndToEndNet) else None
 
 
 def make_exploration_policy(actor: QValueActor, config: DQNConfig) -> tuple[TensorDictSequential, EGreedyModule]:

@@ -52,6 +52,8 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--threads", type=int, default=2,
                         help="torch threads (default 2; 1 where other jobs share the CPU, see README, Speed)")
     parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
+    parser.add_argument("--finetune-perception", action="store_true",
+                        help="train the perception CNN end to end by the DQN loss (slow on a CPU)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
     parser.add_argument("--no-plots", action="store_true", help="skip writing the PNG plots")
@@ -80,6 +82,8 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
                 overrides["iterations"] = args.iterations
             if args.prioritized:
                 overrides["prioritized"] = True
+            if args.finetune_perception:
+                overrides["finetune_perception"] = True
             config = preset(args.preset, **overrides)
             out = args.out or f"runs/{'+'.join(Path(w).stem for w in args.world)}-{args.preset}-seed{args.seed}"
             result = train(config, args.world, out, seed=args.seed, perception=args.perception,

@@ -27,11 +27,11 @@ import torch
 
 from .. import __version__
 from ..fileio import atomic_path, write_text
-from ..perception.checkpoint import SHIPPED_PERCEPTION, model_from_checkpoint, read_checkpoint
+from ..perception.checkpoint import SHIPPED_PERCEPTION, checkpoint_payload, model_from_checkpoint, read_checkpoint
 from ..envs.corridor_env import RANDOM_WORLDS
 from ..worlds import parse_world
 from .config import DQNConfig
-from .network import ControlNet, make_actor
+from .network import ControlNet, control_net, finetuned_perception, make_actor
 from .replay_checkpoint import ReplayDeltas
 
 POLICY_FORMAT = "torchrl_explore.policy"
@@ -214,15 +214,22 @@ def load_tests(out: Path) -> list[dict]:
 # -- the policy file ------------------------------------------------------------------------------
 def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, half: bool = False,
                 path: Path | None = None) -> Path:
-    """Write a self-contained policy: control weights, their config, the perception checkpoint."""
-    net: ControlNet = actor.module[0].module
+    """Write a self-contained policy: control weights, their config, the perception checkpoint.
+
+    A fine-tuned actor's CNN is embedded in place of the checkpoint it started from, so the file
+    loads the same way whether the CNN was frozen or not.
+    """
+    net = control_net(actor)
+    tuned = finetuned_perception(actor)
     weights = {k: (v.half() if half else v).detach().cpu() for k, v in net.state_dict().items()}
     payload = {
         "format": POLICY_FORMAT,
         "version": POLICY_VERSION,
         "hidden": list(net.hidden),
         "control": weights,
-        "perception": read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION),
+        "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
+                       if tuned is not None else
+                       read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION)),
         "world": world,
         "dqn": config.to_dict(),
         "versions": _versions(),
@@ -251,7 +258,7 @@ def load_policy(path: str | os.PathLike):
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise RunFolderError(f"{path} is not a torchrl_explore policy (no format={POLICY_FORMAT!r})")
     actor = make_actor(tuple(payload["hidden"]))
-    net: ControlNet = actor.module[0].module
+    net: ControlNet = control_net(actor)
     try:
         net.load_state_dict({k: v.float() for k, v in payload["control"].items()})
     except RuntimeError as e:

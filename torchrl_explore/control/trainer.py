@@ -29,7 +29,9 @@ from tqdm import tqdm
 
 from ..envs import CorridorEnv, make_gym_env
 from ..envs.corridor_env import world_specs
-from ..transforms import make_perception_transform
+from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
+from ..perception.model import PerceptionNet
+from ..transforms import DepthPreprocess, make_perception_transform
 from . import run_folder
 from .collection import Scale, WorkerError, frames, make_collector, simulators
 from .config import DQNConfig
@@ -53,14 +55,28 @@ class TrainResult:
     """Seconds spent collecting, sampling, updating, evaluating and checkpointing (this session)."""
 
 
-def make_train_env(world, perception, env_overrides: dict, device="cpu", workers: int = 1) -> TransformedEnv:
+def make_train_env(world, perception, env_overrides: dict, device="cpu", finetune: bool = False,
+                   workers: int = 1) -> TransformedEnv:
     """GymEnv of the world with the frozen perception Compose; the raw depth is dropped.
 
-    With ``workers`` > 1 the simulators run in a ``ParallelEnv`` and the transform on top of it, so
+    With ``finetune`` the CNN is the actor's, so the env only preprocesses the depth. With
+    ``workers`` > 1 the simulators run in a ``ParallelEnv`` and the transform on top of it, so
     the CNN runs once per step on the whole batch, in this process.
     """
     base = simulators(partial(make_gym_env, world, device=device, **env_overrides), workers)
-    return TransformedEnv(base, make_perception_transform(perception, del_keys=True))
+    return TransformedEnv(base, actor_input_transform(perception, finetune, del_keys=True))
+
+
+def actor_input_transform(perception, finetune: bool, del_keys: bool = False):
+    """What turns a ``depth`` frame into the actor's input: the perception Compose, or (end to
+    end) its :class:`DepthPreprocess` alone."""
+    if finetune:
+        return DepthPreprocess(_perception_net(perception).config)
+    return make_perception_transform(perception, del_keys=del_keys)
+
+
+def _perception_net(perception) -> PerceptionNet:
+    return load_checkpoint(perception if perception is not None else shipped_checkpoint())
 
 
 def train(
@@ -123,11 +139,12 @@ def train(
     torch.manual_seed(seed)
 
     # Env, transforms, model, exploration.
-    make_env = partial(make_train_env, env_worlds, perception_path, config.env, device)
+    finetune = config.finetune_perception
+    make_env = partial(make_train_env, env_worlds, perception_path, config.env, device, finetune)
     env = None if scale.ray else make_env(workers=scale.workers)  # Ray's collectors build their own
     if env is not None:
         env.set_seed(seed)
-    actor = make_actor(config.hidden).to(device)
+    actor = make_actor(config.hidden, _perception_net(perception_path) if finetune else None).to(device)
     policy, greedy = make_exploration_policy(actor, config)
 
     # Replay buffer, loss, optimiser, schedule.
@@ -140,9 +157,10 @@ def train(
                  if config.optimizer == "sgd" else optim.Adam(loss_module.parameters(), lr=config.lr, fused=True))
     scheduler = optim.lr_scheduler.StepLR(optimizer, step_size=config.lr_step, gamma=config.lr_gamma)
 
-    # Evaluation: a separate plain env, the greedy policy, the fixed state set.
-    test_env = CorridorEnv(env_worlds, **{**config.env, "start": "jitter"})
-    greedy_policy = GreedyPolicy(make_perception_transform(perception_path), actor)
+    # Evaluation: a separate plain env, the greedy policy, the fixed state set. Test scores are
+    # always the paper's (+1 / -50), whatever reward trains, so that runs compare.
+    test_env = CorridorEnv(env_worlds, **{**config.env, "start": "jitter", "reward": "paper"})
+    greedy_policy = GreedyPolicy(actor_input_transform(perception_path, finetune), actor)
     eval_states = collect_eval_states(test_env, greedy_policy, config.eval_states, seed)
 
     state = {"iteration": 0, "tests": []}

@@ -50,16 +50,20 @@ def save_checkpoint(path: str | os.PathLike, model: PerceptionNet, info: dict | 
     Returns:
         The path written.
     """
-    checkpoint = {
+    with atomic_path(path) as tmp:
+        torch.save(checkpoint_payload(model, info), tmp)
+    return Path(path)
+
+
+def checkpoint_payload(model: PerceptionNet, info: dict | None = None) -> dict:
+    """The dict a checkpoint file holds (policy files embed it too); see :func:`save_checkpoint`."""
+    return {
         "format": FORMAT,
         "version": VERSION,
         "config": model.config.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "info": {"torch": str(torch.__version__), **(info or {})},
     }
-    with atomic_path(path) as tmp:
-        torch.save(checkpoint, tmp)
-    return Path(path)
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:

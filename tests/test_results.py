@@ -1,0 +1,83 @@
+"""The results table: grouping by seed suffix, statistics over seeds, own-world evaluation."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_explore.cli import main as cli_main
+from torchrl_explore.control import run_folder
+from torchrl_explore.control.config import preset
+from torchrl_explore.control.network import make_actor
+from torchrl_explore.control.results import markdown_table, own_world, policy_group, summarise
+from torchrl_explore.perception.checkpoint import save_checkpoint
+from torchrl_explore.perception.model import PerceptionNet
+
+
+def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5):
+    return {"score": score, "steps": steps, "cause": cause, "distance": 0.0, "laps": laps, "route_fraction": fraction}
+
+
+def test_policy_group_drops_the_seed_suffix():
+    assert policy_group("data/policies/seeds/circular_corridor-tuned-s2.pt") == "circular_corridor-tuned"
+    assert policy_group("runs/complex_world-tuned-seed1/policy.pt") == "complex_world-tuned"
+    assert policy_group("data/policies/complex_world.pt") == "complex_world"
+
+
+def test_summary_is_mean_and_std_over_seeds_of_each_seeds_mean():
+    reports = [
+        {"group": "g", "world": "ring", "loop": True, "max_steps": 10,
+         "episodes": [_episode(10, 10), _episode(0, 4, "min_depth")]},           # seed mean score 5
+        {"group": "g", "world": "ring", "loop": True, "max_steps": 10,
+         "episodes": [_episode(15, 10, laps=1), _episode(15, 10, laps=1)]},       # seed mean score 15
+        {"group": "h", "world": "dead_end", "loop": False, "max_steps": 10,
+         "episodes": [_episode(-20, 30, "min_depth", fraction=0.95), _episode(-45, 5, "min_depth", fraction=0.1)]},
+    ]
+    rows = {(r["group"], r["world"]): r for r in summarise(reports)}
+    ring = rows["g", "ring"]
+    assert ring["seeds"] == 2
+    assert ring["score"] == pytest.approx((10.0, 5.0))
+    assert ring["steps"] == pytest.approx((8.5, 1.5))
+    assert ring["laps"] == pytest.approx((0.5, 0.5))
+    assert ring["goal"] == (3, 4) and ring["goal_name"] == "survived"
+    dead_end = rows["h", "dead_end"]
+    assert dead_end["goal"] == (1, 2) and dead_end["goal_name"] == "reached end"
+    table = markdown_table(summarise(reports))
+    assert "| g | ring | 2 | 10 ± 5 | 8 ± 2 | 0.5 ± 0.5 | 3/4 survived 10 steps |" in table
+    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end |" in table
+
+
+@pytest.fixture(scope="module")
+def seed_policies(tmp_path_factory):
+    """Two untrained policies of one group (the table's plumbing does not need trained ones)."""
+    folder = tmp_path_factory.mktemp("policies")
+    torch.manual_seed(0)
+    perception = save_checkpoint(folder / "perception.pt", PerceptionNet())
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        paths.append(run_folder.save_policy(folder, make_actor((8, 8, 8)), preset("tuned"), perception,
+                                            "straight_corridor", half=True, path=folder / f"straight-tuned-s{seed}.pt"))
+    return paths
+
+
+def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_policies, tmp_path):
+    assert own_world(seed_policies[0]) == "straight_corridor"
+    out = tmp_path / "table.md"
+    assert cli_main(["evaluate", "--policy", *map(str, seed_policies), "--episodes", "2", "--max-steps", "4",
+                     "--markdown", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    assert len(lines) == 3 and lines[2].startswith("| straight-tuned | straight_corridor | 2 |")
+
+
+def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_policies, write_world):
+    from conftest import box_room
+
+    payload = torch.load(seed_policies[0], weights_only=True)
+    payload["world"] = "my_room"
+    odd = tmp_path / "odd.pt"
+    torch.save(payload, odd)
+    with pytest.raises(run_folder.RunFolderError, match="not a built-in world: name the world"):
+        own_world(odd)
+    assert cli_main(["evaluate", "--policy", str(odd), "--world", str(write_world(box_room(size=5.0))),
+                     "--episodes", "1", "--max-steps", "2"]) == 0

@@ -1,0 +1,96 @@
+"""The results table: many policy files, evaluated greedily, summarised over seeds.
+
+Policies are grouped by file name with a trailing ``-s<seed>`` removed, so
+``circular_corridor-tuned-s0.pt`` .. ``-s2.pt`` form one row "circular_corridor-tuned" whose
+numbers are the mean ± standard deviation over the seeds of each seed's mean over its episodes.
+With no worlds given each policy is evaluated on the world it was trained on (the README's results
+table); with worlds given, on each of them (the generalisation matrix).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+
+from ..envs.corridor_env import RANDOM_WORLDS
+from ..worlds.world import builtin_worlds
+from .evaluation import evaluate_policy
+from .run_folder import RunFolderError, load_policy
+
+REACHED_END = 0.9
+"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
+robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
+
+
+def policy_group(path: str | os.PathLike) -> str:
+    """``runs/x/circular_corridor-tuned-s2.pt`` -> ``circular_corridor-tuned``; a run's
+    ``RUN/policy.pt`` is named by its run folder."""
+    path = Path(path)
+    stem = path.parent.name if path.stem in ("policy", "policy_best") else path.stem
+    return re.sub(r"-s(eed)?\d+$", "", stem)
+
+
+def own_world(policy: str | os.PathLike) -> str:
+    """The world a policy was trained on, when it is one this package can build again."""
+    world = load_policy(policy)[2]["world"]
+    if world in builtin_worlds() or world == RANDOM_WORLDS:
+        return world
+    raise RunFolderError(f"{policy} was trained on {world!r}, which is not a built-in world: name the "
+                         f"world file(s) to evaluate on with --world")
+
+
+def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
+                  seed: int = 0, start: str = "jitter", progress: bool = True) -> list[dict]:
+    """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``."""
+    reports = []
+    for policy in policies:
+        for world in worlds or [own_world(policy)]:
+            report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress)
+            report["group"] = policy_group(policy)
+            if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
+                report["world"] = RANDOM_WORLDS
+            reports.append(report)
+    return reports
+
+
+def summarise(reports: list[dict]) -> list[dict]:
+    """Rows (group, world): seeds, and mean ± std over seeds of score, steps, laps and the share of
+    episodes that survived (loops) or reached the end (open routes)."""
+    rows: dict[tuple[str, str], list[dict]] = {}
+    for report in reports:
+        rows.setdefault((report["group"], report["world"]), []).append(report)
+    table = []
+    for (group, world), seeds in rows.items():
+        def stat(of):
+            values = [sum(of(e) for e in r["episodes"]) / len(r["episodes"]) for r in seeds]
+            mean = sum(values) / len(values)
+            return mean, math.sqrt(sum((v - mean) ** 2 for v in values) / len(values))
+
+        loop = seeds[0]["loop"]
+        episodes = [e for r in seeds for e in r["episodes"]]
+        goal = ((lambda e: e["cause"] == "time_limit") if loop else (lambda e: e["route_fraction"] >= REACHED_END))
+        table.append({
+            "group": group, "world": world, "seeds": len(seeds), "loop": loop,
+            "max_steps": seeds[0]["max_steps"],
+            "score": stat(lambda e: e["score"]), "steps": stat(lambda e: e["steps"]),
+            "laps": stat(lambda e: e["laps"]),
+            "goal": (sum(goal(e) for e in episodes), len(episodes)),
+            "goal_name": "survived" if loop else "reached end",
+        })
+    return table
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The summary as a Markdown table (what the README's results section shows)."""
+    lines = ["| policy | world | seeds | score | steps | laps | goal |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cell = lambda s, d=0: f"{s[0]:.{d}f} ± {s[1]:.{d}f}"  # noqa: E731
+        goal = f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}" + (f" {r['max_steps']} steps" if r["loop"] else "")
+        lines.append(f"| {r['group']} | {r['world']} | {r['seeds']} | {cell(r['score'])} | {cell(r['steps'])} "
+                     f"| {cell(r['laps'], 1)} | {goal} |")
+    return "\n".join(lines)
+
+
+__all__ = ["REACHED_END", "evaluate_many", "markdown_table", "own_world", "policy_group", "summarise"]
