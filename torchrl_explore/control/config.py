@@ -112,7 +112,7 @@ PRESETS: dict[str, DQNConfig] = {
     # Best found here; see README "Results" for the measured effect of each change.
     "tuned": DQNConfig(
         optimizer="adam",
-        lr=1e-4,
+        lr=5e-5,
         loss="smooth_l1",
         target_update=500,
         double_dqn=True,
@@ -121,7 +121,7 @@ PRESETS: dict[str, DQNConfig] = {
         eps_end=0.05,
         learning_starts=500,
         grad_clip=10.0,
-        env={"start": "route"},
+        env={"start": "route", "reward": "progress"},
     ),
 }
 
