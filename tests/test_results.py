@@ -65,9 +65,11 @@ def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_polic
     assert own_world(seed_policies[0]) == "straight_corridor"
     out = tmp_path / "table.md"
     assert cli_main(["evaluate", "--policy", *map(str, seed_policies), "--episodes", "2", "--max-steps", "4",
-                     "--markdown", str(out)]) == 0
+                     "--markdown", str(out), "--plot", str(tmp_path / "pictures")]) == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 3 and lines[2].startswith("| straight-tuned | straight_corridor | 2 |")
+    for seed in (0, 1):
+        assert (tmp_path / "pictures" / f"straight-tuned-s{seed}-straight_corridor.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_policies, write_world):

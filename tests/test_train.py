@@ -47,6 +47,10 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     assert cli_main(["plot", str(run)]) == 0
     for png in ("loss.png", "q_values.png", "test_scores.png", "trajectories.png"):
         assert (run / png).read_bytes()[:4] == b"\x89PNG"
+    assert cli_main(["plot", str(run), str(run)]) == 2  # several runs need --out
+    assert cli_main(["plot", str(run), str(run), "--out", str(tmp_path / "seeds")]) == 0
+    for png in ("seeds_loss.png", "seeds_q_values.png", "seeds_test_scores.png"):
+        assert (tmp_path / "seeds" / png).read_bytes()[:4] == b"\x89PNG"
 
     report_path = tmp_path / "eval.json"
     world_file = write_world(box_room(size=5.0))

@@ -57,7 +57,8 @@ def _evaluate(args) -> None:
     from .fileio import write_text
 
     torch.set_num_threads(args.threads)
-    reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start)
+    reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start,
+                            plot_dir=args.plot)
     for report in reports:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
@@ -77,9 +78,15 @@ def _evaluate(args) -> None:
 
 
 def _plot(args) -> None:
-    from .plots import plot_run
+    from .plots import plot_run, plot_seeds
 
-    for path in plot_run(args.run_dir):
+    if len(args.run_dir) == 1 and not args.out:
+        paths = plot_run(args.run_dir[0])
+    elif not args.out:
+        raise ValueError("plot: several run folders are drawn together; say where with --out DIR")
+    else:
+        paths = plot_seeds(args.run_dir, args.out, args.label)
+    for path in paths:
         print(f"wrote {path}")
 
 
@@ -171,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="start poses: the world's own, jittered (default), or anywhere on the route")
     ev.add_argument("--json", help="write the per-episode report(s) here")
     ev.add_argument("--markdown", help="write the results table here")
+    ev.add_argument("--plot", metavar="DIR", help="draw each policy's episodes over each world's map into DIR")
     ev.add_argument("--threads", type=int, default=1,
                     help="torch threads (default 1: one frame at a time gains nothing from more, and "
                          "spinning threads cost a lot where other jobs share the CPU)")
@@ -195,8 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
     bench.set_defaults(func=_bench)
 
-    plot = sub.add_parser("plot", help="write a run folder's PNG plots")
-    plot.add_argument("run_dir")
+    plot = sub.add_parser("plot", help="write a run folder's PNG plots, or several seeds' together")
+    plot.add_argument("run_dir", nargs="+", help="one run folder (plots go into it), or several seeds of one "
+                                                 "setting (with --out: Figs. 4-6 over the seeds)")
+    plot.add_argument("--out", help="folder for the several-seed plots")
+    plot.add_argument("--label", help="title of the several-seed plots (default: world and seed count)")
     plot.set_defaults(func=_plot)
 
     tele = sub.add_parser("teleop", help="drive a world with the expert or the keyboard, recording an MCAP dataset")

@@ -118,11 +118,12 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
 
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
-                    start: str = "jitter", progress: bool = True) -> dict:
+                    start: str = "jitter", progress: bool = True, trajectories: bool = False) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
-    ("jitter" by default, so that the episodes differ; "fixed" repeats one start).
+    ("jitter" by default, so that the episodes differ; "fixed" repeats one start). With
+    ``trajectories`` the report also holds each episode's (x, y) path.
     """
     from .run_folder import load_policy
 
@@ -134,7 +135,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     finally:
         env.close()
     n = len(results)
-    return {
+    report = {
         "world": env.world.name,
         "loop": env.world.loop,
         "policy": str(policy_path),
@@ -145,3 +146,6 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
         "mean_score": sum(r.score for r in results) / n,
         "mean_steps": sum(r.steps for r in results) / n,
     }
+    if trajectories:
+        report["trajectories"] = [r.trajectory for r in results]
+    return report

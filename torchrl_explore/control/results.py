@@ -15,7 +15,7 @@ import re
 from pathlib import Path
 
 from ..envs.corridor_env import RANDOM_WORLDS
-from ..worlds.world import builtin_worlds
+from ..worlds.world import builtin_worlds, load_world
 from .evaluation import evaluate_policy
 from .run_folder import RunFolderError, load_policy
 
@@ -42,17 +42,35 @@ def own_world(policy: str | os.PathLike) -> str:
 
 
 def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
-                  seed: int = 0, start: str = "jitter", progress: bool = True) -> list[dict]:
-    """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``."""
+                  seed: int = 0, start: str = "jitter", progress: bool = True,
+                  plot_dir: str | os.PathLike | None = None) -> list[dict]:
+    """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
+
+    With ``plot_dir``, each (policy, world) also gets ``<policy>-<world>.png``: the episodes'
+    trajectories over the map (not for "random", whose map changes every episode).
+    """
     reports = []
     for policy in policies:
         for world in worlds or [own_world(policy)]:
-            report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress)
+            draw = plot_dir is not None and world != RANDOM_WORLDS
+            report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw)
             report["group"] = policy_group(policy)
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
                 report["world"] = RANDOM_WORLDS
+            if draw:
+                _draw_episodes(report, load_world(world), Path(plot_dir) / f"{Path(policy).stem}-{report['world']}.png")
             reports.append(report)
     return reports
+
+
+def _draw_episodes(report: dict, world, path: Path) -> None:
+    from ..plots import save_figure, world_figure
+
+    labels = [f"{e['steps']} steps, {e['cause']}" for e in report["episodes"]]
+    fig = world_figure(world, report.pop("trajectories"), labels,
+                       title=f"{report['group']} on {world.name}: score {report['mean_score']:.0f}")
+    save_figure(fig, path)
+    report["picture"] = str(path)
 
 
 def summarise(reports: list[dict]) -> list[dict]:
