@@ -43,8 +43,8 @@ def test_summary_is_mean_and_std_over_seeds_of_each_seeds_mean():
     dead_end = rows["h", "dead_end"]
     assert dead_end["goal"] == (1, 2) and dead_end["goal_name"] == "reached end"
     table = markdown_table(summarise(reports))
-    assert "| g | ring | 2 | 10 ± 5 | 8 ± 2 | 0.5 ± 0.5 | 3/4 survived 10 steps |" in table
-    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end |" in table
+    assert "| g | ring | 2 | 10 ± 5 | 8 ± 2 | 0.5 ± 0.5 | 3/4 survived 10 steps | 1 min_depth |" in table
+    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 1 min_depth |" in table
 
 
 @pytest.fixture(scope="module")

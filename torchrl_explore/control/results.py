@@ -96,18 +96,29 @@ def summarise(reports: list[dict]) -> list[dict]:
             "laps": stat(lambda e: e["laps"]),
             "goal": (sum(goal(e) for e in episodes), len(episodes)),
             "goal_name": "survived" if loop else "reached end",
+            "failures": _failures([e for e in episodes if not goal(e)]),
         })
     return table
 
 
+def _failures(episodes: list[dict]) -> str:
+    """How the episodes that missed the goal ended, most common first: "3 min_depth, 1 stuck"
+    (stuck: the robot stopped moving, e.g. spinning in place; time_limit on an open route: it
+    wandered without reaching the end)."""
+    causes: dict[str, int] = {}
+    for e in episodes:
+        causes[e["cause"]] = causes.get(e["cause"], 0) + 1
+    return ", ".join(f"{n} {c}" for c, n in sorted(causes.items(), key=lambda kv: -kv[1])) or "none"
+
+
 def markdown_table(rows: list[dict]) -> str:
     """The summary as a Markdown table (what the README's results section shows)."""
-    lines = ["| policy | world | seeds | score | steps | laps | goal |", "|---|---|---|---|---|---|---|"]
+    lines = ["| policy | world | seeds | score | steps | laps | goal | failures |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s, d=0: f"{s[0]:.{d}f} ± {s[1]:.{d}f}"  # noqa: E731
         goal = f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}" + (f" {r['max_steps']} steps" if r["loop"] else "")
         lines.append(f"| {r['group']} | {r['world']} | {r['seeds']} | {cell(r['score'])} | {cell(r['steps'])} "
-                     f"| {cell(r['laps'], 1)} | {goal} |")
+                     f"| {cell(r['laps'], 1)} | {goal} | {r['failures']} |")
     return "\n".join(lines)
 
 
