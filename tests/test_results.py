@@ -83,3 +83,25 @@ def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_p
         own_world(odd)
     assert cli_main(["evaluate", "--policy", str(odd), "--world", str(write_world(box_room(size=5.0))),
                      "--episodes", "1", "--max-steps", "2"]) == 0
+
+
+def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, tmp_path):
+    import numpy as np
+
+    from torchrl_explore.control.evaluation import GreedyPolicy
+
+    src = tmp_path / "full.pt"
+    payload = torch.load(seed_policies[0], weights_only=True)
+    payload["control"] = {k: v.float() for k, v in payload["control"].items()}
+    torch.save(payload, src)
+    dst = tmp_path / "shipped" / "straight.pt"
+    assert cli_main(["export-policy", str(src), str(dst)]) == 0
+    shipped = torch.load(dst, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in shipped["control"].values())
+    saved = sum(v.numel() * 2 for v in shipped["control"].values())  # bytes the halving saves
+    assert dst.stat().st_size < src.stat().st_size - 0.9 * saved
+    full, half = (GreedyPolicy(*run_folder.load_policy(p)[:2]) for p in (src, dst))
+    frames = np.random.default_rng(0).uniform(0.5, 4.0, size=(20, 120, 160)).astype(np.float32)
+    assert [full(f) for f in frames] == [half(f) for f in frames]
+    assert cli_main(["export-policy", str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
+    assert not (tmp_path / "x.pt").exists()

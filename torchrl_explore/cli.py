@@ -77,6 +77,13 @@ def _evaluate(args) -> None:
         print(f"wrote {args.markdown}")
 
 
+def _export_policy(args) -> None:
+    from .control.run_folder import export_policy
+
+    path = export_policy(args.policy, args.out, half=not args.full_precision)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+
+
 def _plot(args) -> None:
     from .plots import plot_run, plot_seeds
 
@@ -202,6 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("name", help="env, perception, record or train")
     bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
     bench.set_defaults(func=_bench)
+
+    export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision)")
+    export.add_argument("policy", help="RUN/policy.pt or RUN/policy_best.pt")
+    export.add_argument("out", help="where to write it, e.g. data/policies/<world>.pt")
+    export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
+    export.set_defaults(func=_export_policy)
 
     plot = sub.add_parser("plot", help="write a run folder's PNG plots, or several seeds' together")
     plot.add_argument("run_dir", nargs="+", help="one run folder (plots go into it), or several seeds of one "

@@ -249,14 +249,7 @@ def load_policy(path: str | os.PathLike):
     from ..transforms import make_perception_transform
 
     path = Path(path)
-    if not path.is_file():
-        raise RunFolderError(f"policy file {path} does not exist")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise RunFolderError(f"{path} is not a readable policy file: {str(e).splitlines()[0][:200]}") from e
-    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
-        raise RunFolderError(f"{path} is not a torchrl_explore policy (no format={POLICY_FORMAT!r})")
+    payload = _read_policy_payload(path)
     actor = make_actor(tuple(payload["hidden"]))
     net: ControlNet = control_net(actor)
     try:
@@ -267,3 +260,29 @@ def load_policy(path: str | os.PathLike):
     perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
     meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
     return perception, actor.eval(), meta
+
+
+def _read_policy_payload(path: Path) -> dict:
+    if not path.is_file():
+        raise RunFolderError(f"policy file {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RunFolderError(f"{path} is not a readable policy file: {str(e).splitlines()[0][:200]}") from e
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        raise RunFolderError(f"{path} is not a torchrl_explore policy (no format={POLICY_FORMAT!r})")
+    return payload
+
+
+def export_policy(src: str | os.PathLike, dst: str | os.PathLike, half: bool = True) -> Path:
+    """Copy a policy file for shipping: checked to load, control weights in half precision
+    (half the size; the greedy actions of the shipped policies are unchanged, see the README)."""
+    src, dst = Path(src), Path(dst)
+    load_policy(src)  # refuse to ship a file that does not load
+    payload = _read_policy_payload(src)
+    if half:
+        payload["control"] = {k: v.half() for k, v in payload["control"].items()}
+    payload["exported_from"] = str(src)
+    with atomic_path(dst) as tmp:
+        torch.save(payload, tmp)
+    return dst
