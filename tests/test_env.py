@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -269,3 +270,12 @@ def test_a_list_of_worlds_draws_one_per_episode():
     env.close()
     with pytest.raises(ValueError, match="at least one world"):
         CorridorEnv([])
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[1] / "data" / "worlds").glob("*.json")), ids=lambda p: p.stem)
+def test_held_out_worlds_load_and_the_expert_laps_them(path):
+    """The worlds of the generalisation matrix (README, Results) are valid and drivable."""
+    env = CorridorEnv(str(path), max_episode_steps=400)
+    info = _expert_drive(env, seed=0, steps=400)
+    env.close()
+    assert info["laps"] >= 1, (path.stem, info)
