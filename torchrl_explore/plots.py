@@ -192,7 +192,7 @@ def plot_seeds(run_dirs: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     written = []
 
     def finish(fig, ax, name, title, ylabel):
-        ax.set_title(f"{title}: {label}")
+        ax.set_title(f"{title}: {label}", fontsize=10)
         ax.set_xlabel("iteration")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
