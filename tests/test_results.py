@@ -21,6 +21,7 @@ def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5):
 def test_policy_group_drops_the_seed_suffix():
     assert policy_group("data/policies/seeds/circular_corridor-tuned-s2.pt") == "circular_corridor-tuned"
     assert policy_group("runs/complex_world-tuned-seed1/policy.pt") == "complex_world-tuned"
+    assert policy_group("runs/complex_world-tuned-seed1/policy_best.pt") == "complex_world-tuned (best)"
     assert policy_group("data/policies/complex_world.pt") == "complex_world"
 
 

@@ -26,10 +26,11 @@ robot must stop 0.6 m short of the end wall, so the last metres are out of reach
 
 def policy_group(path: str | os.PathLike) -> str:
     """``runs/x/circular_corridor-tuned-s2.pt`` -> ``circular_corridor-tuned``; a run's
-    ``RUN/policy.pt`` is named by its run folder."""
+    ``RUN/policy.pt`` is named by its run folder, its ``RUN/policy_best.pt`` so plus " (best)"."""
     path = Path(path)
     stem = path.parent.name if path.stem in ("policy", "policy_best") else path.stem
-    return re.sub(r"-s(eed)?\d+$", "", stem)
+    group = re.sub(r"-s(eed)?\d+$", "", stem)
+    return f"{group} (best)" if path.stem == "policy_best" else group
 
 
 def own_world(policy: str | os.PathLike) -> str:
