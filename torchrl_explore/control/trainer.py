@@ -232,7 +232,10 @@ def train(
                 mean_score = _log_tests(log, tests, it)
                 state["tests"].append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
                 bar.set_postfix(test_score=f"{mean_score:.1f}")
-                if mean_score > state.get("best_test_score", -math.inf):  # DQN is not monotone: keep the best
+                # DQN is not monotone: keep the best; a tie goes to the later, longer-trained weights (a
+                # 300-step test often ties at its cap, and the first policy to reach it was the
+                # less robust one at 1,000 steps in the obstacle world: README, Results)
+                if mean_score >= state.get("best_test_score", -math.inf):
                     state["best_test_score"] = mean_score
                     run_folder.save_policy(out, actor, config, perception_path, name, path=out / "policy_best.pt")
             lap("evaluate")
