@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -106,3 +108,26 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
     assert [full(f) for f in frames] == [half(f) for f in frames]
     assert cli_main(["export-policy", str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
     assert not (tmp_path / "x.pt").exists()
+
+
+SHIPPED = sorted((Path(__file__).parents[1] / "data" / "policies").rglob("*.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
+    """Each data/policies file loads, is at most 20 MB, names the world it was trained on, and
+    drives its world's first 60 steps without a crash (its full evaluation: README, Results)."""
+    from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
+    from torchrl_explore.envs import CorridorEnv
+
+    assert path.stat().st_size <= 20e6
+    perception, actor, meta = run_folder.load_policy(path)
+    world = policy_group(path)
+    assert meta["world"] == world
+    env = CorridorEnv(world, start="fixed", max_episode_steps=60)
+    episode = run_episode(env, GreedyPolicy(perception, actor), max_steps=60, seed=0)
+    env.close()
+    if world == "straight_corridor":  # a dead end: driving it means reaching the end wall
+        assert episode.route_fraction >= 0.9, episode
+    else:
+        assert episode.cause == "time_limit", episode
