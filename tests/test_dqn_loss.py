@@ -35,6 +35,7 @@ def _batch():
 def test_paper_loss_targets_and_gradient_match_algorithm1():
     config = preset("paper")
     assert config.target_update == 0 and config.gamma == 0.85 and config.loss == "caffe_l2"
+    torch.manual_seed(0)  # the weights, and so the float32 rounding the exact checks meet, must not depend on test order
     actor = make_actor(config.hidden)
     loss_module, updater = make_loss(actor, config)
     assert updater is None  # no target network in the paper
