@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 import os
 import re
+from collections import Counter
 from pathlib import Path
 
 from ..envs.corridor_env import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
 from .evaluation import evaluate_policy
-from .run_folder import RunFolderError, load_policy
+from .run_folder import RunFolderError, read_policy_payload
 
 REACHED_END = 0.9
 """An open (non-loop) route counts as driven to its end from this fraction of its length on: the
@@ -35,7 +36,7 @@ def policy_group(path: str | os.PathLike) -> str:
 
 def own_world(policy: str | os.PathLike) -> str:
     """The world a policy was trained on, when it is one this package can build again."""
-    world = load_policy(policy)[2]["world"]
+    world = read_policy_payload(policy)["world"]
     if world in builtin_worlds() or world == RANDOM_WORLDS:
         return world
     raise RunFolderError(f"{policy} was trained on {world!r}, which is not a built-in world: name the "
@@ -106,10 +107,8 @@ def _failures(episodes: list[dict]) -> str:
     """How the episodes that missed the goal ended, most common first: "3 min_depth, 1 stuck"
     (stuck: the robot stopped moving, e.g. spinning in place; time_limit on an open route: it
     wandered without reaching the end)."""
-    causes: dict[str, int] = {}
-    for e in episodes:
-        causes[e["cause"]] = causes.get(e["cause"], 0) + 1
-    return ", ".join(f"{n} {c}" for c, n in sorted(causes.items(), key=lambda kv: -kv[1])) or "none"
+    causes = Counter(e["cause"] for e in episodes)
+    return ", ".join(f"{n} {c}" for c, n in causes.most_common()) or "none"
 
 
 def markdown_table(rows: list[dict]) -> str:

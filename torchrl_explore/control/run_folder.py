@@ -246,10 +246,13 @@ def load_policy(path: str | os.PathLike):
     Raises:
         RunFolderError: the file is missing, unreadable, not a policy, or its weights do not fit.
     """
+    path = Path(path)
+    return _policy_from_payload(read_policy_payload(path), path)
+
+
+def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    path = Path(path)
-    payload = _read_policy_payload(path)
     actor = make_actor(tuple(payload["hidden"]))
     net: ControlNet = control_net(actor)
     try:
@@ -262,7 +265,13 @@ def load_policy(path: str | os.PathLike):
     return perception, actor.eval(), meta
 
 
-def _read_policy_payload(path: Path) -> dict:
+def read_policy_payload(path: str | os.PathLike) -> dict:
+    """The raw dict of a policy file (metadata such as ``world`` without building the networks).
+
+    Raises:
+        RunFolderError: the file is missing, unreadable or not a policy.
+    """
+    path = Path(path)
     if not path.is_file():
         raise RunFolderError(f"policy file {path} does not exist")
     try:
@@ -278,8 +287,8 @@ def export_policy(src: str | os.PathLike, dst: str | os.PathLike, half: bool = T
     """Copy a policy file for shipping: checked to load, control weights in half precision
     (half the size; the greedy actions of the shipped policies are unchanged, see the README)."""
     src, dst = Path(src), Path(dst)
-    load_policy(src)  # refuse to ship a file that does not load
-    payload = _read_policy_payload(src)
+    payload = read_policy_payload(src)
+    _policy_from_payload(payload, src)  # refuse to ship a file that does not load
     if half:
         payload["control"] = {k: v.half() for k, v in payload["control"].items()}
     payload["exported_from"] = str(src)
