@@ -1,10 +1,13 @@
-"""Throughput with more simulator workers: processes (ParallelEnv) and Ray. Prints JSON.
+"""Throughput with more simulator workers: processes (AsyncEnvPool) and Ray. Prints JSON.
 
     python benchmarks/bench_scale.py                              # 1 and 2 workers, process and Ray
     python benchmarks/bench_scale.py --workers 1 2 4 --steps 2000 --backends process
+    python benchmarks/bench_scale.py --envs-per-worker 1 4 --repeats 3 --backends process
     python benchmarks/bench_scale.py --learning 3000              # + test scores after 3000 gradient steps
 
-For each layout, in a fresh process (so that peak memory is its own):
+For each layout, in a fresh process (so that peak memory is its own), ``--repeats`` times in
+turn (1, 2, 1, 2, ...: the machine's speed drifts, so each comparison is made within one round;
+the report gives each round and the medians):
 
 - ``env_steps_per_s``: the trainer's collector alone (env step, frozen CNN, policy) over
   ``--steps`` frames, after a warm-up.
@@ -14,7 +17,7 @@ For each layout, in a fresh process (so that peak memory is its own):
 - ``cpu_ms_per_frame``: CPU time per frame of the main process (CNN, policy, collector) and
   of all workers together (simulation): on a shared machine these move less than the rates.
 - ``peak_rss_mb``: the main process's peak resident set, and the largest simulator worker's
-  (ParallelEnv children) or Ray collector actor's.
+  (AsyncEnvPool children) or Ray collector actor's.
 
 ``--learning N`` also trains the tuned preset for N iterations with each number of workers
 (process backend) and reports the greedy test scores: runs with workers compare at the same
@@ -29,6 +32,7 @@ import multiprocessing
 import os
 import platform
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -41,21 +45,24 @@ from torchrl_explore.control import run_folder
 from torchrl_explore.control.collection import Scale, make_collector
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor, make_exploration_policy
-from torchrl_explore.control.trainer import make_train_env, train
+from torchrl_explore.control.trainer import TrainEnv, train
+from torchrl_explore.envs.corridor_env import world_specs
 
 WARMUP_FRAMES = 20
 
 
-def measure(backend: str, workers: int, steps: int, world: str, threads: int) -> dict:
+def measure(backend: str, workers: int, envs_per_worker: int, steps: int, world: str, threads: int) -> dict:
     """One layout's collection and training throughput and memory (run in its own process)."""
     torch.set_num_threads(threads)
-    scale = Scale(workers, "local" if backend == "ray" else None)
+    scale = Scale(workers, "local" if backend == "ray" else None, envs_per_worker)
     config = preset("paper", iterations=steps, q_every=steps, test_every=steps, test_episodes=1,
                     test_max_steps=5, checkpoint_every=steps, eval_states=4)
     policy, _ = make_exploration_policy(make_actor(config.hidden), config)
-    make_env = _env_factory(world, config)
-    env = None if scale.ray else make_env(workers=workers)
-    collector = make_collector(env, make_env, policy, scale, seed=0, init_random_frames=0, device="cpu")
+    make_env = TrainEnv(run_folder.env_world(world_specs(world)), None, config.env)
+    env = make_env() if scale.exact_resume else None
+    if env is not None:
+        env.set_seed(0)
+    collector = make_collector(make_env, policy, scale, env=env, seed=0, init_random_frames=0, device="cpu")
     frames, start = 0, None
     for data in collector:
         frames += data.numel()
@@ -78,6 +85,7 @@ def measure(backend: str, workers: int, steps: int, world: str, threads: int) ->
     return {
         "backend": backend,
         "workers": workers,
+        "simulators": scale.simulators,
         "env_steps_per_s": round(env_steps_per_s, 1),
         "cpu_ms_per_frame": cpu_ms_per_frame,
         "updates_per_s": round(result.iterations / learner_s, 1),
@@ -87,16 +95,8 @@ def measure(backend: str, workers: int, steps: int, world: str, threads: int) ->
     }
 
 
-def _env_factory(world: str, config):
-    from functools import partial
-
-    from torchrl_explore.envs.corridor_env import world_specs
-
-    return partial(make_train_env, run_folder.env_world(world_specs(world)), None, config.env, "cpu", False)
-
-
 def _worker_pids(ray: bool) -> list[int]:
-    """The simulator processes: ParallelEnv's children, or this machine's Ray collector actors."""
+    """The simulator processes: the AsyncEnvPool's children, or this machine's Ray collector actors."""
     if not ray:
         return [p.pid for p in multiprocessing.active_children()]
     pids = []
@@ -141,7 +141,7 @@ def learning(workers: int, iterations: int, world: str, threads: int, seed: int)
         result = train(config, world, Path(tmp) / "run", seed=seed, progress=False, threads=threads,
                        scale=Scale(workers))
         scores = run_folder.read_metrics(result.run_dir)["eval/test_score"]
-    return {"workers": workers, "iterations": result.iterations, "seconds": round(result.seconds, 1),
+    return {"workers": workers, "seed": seed, "iterations": result.iterations, "seconds": round(result.seconds, 1),
             "test_scores": dict(zip(scores[0], [round(s, 1) for s in scores[1]]))}
 
 
@@ -155,40 +155,44 @@ def _in_subprocess(*args: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--envs-per-worker", type=int, nargs="+", default=[Scale.envs_per_worker],
+                        help="simulators per worker process (process backend)")
     parser.add_argument("--backends", nargs="+", choices=("process", "ray"), default=["process", "ray"])
     parser.add_argument("--steps", type=int, default=1000, help="frames per measurement (collection and training)")
+    parser.add_argument("--repeats", type=int, default=1, help="rounds of all layouts, in turn")
     parser.add_argument("--world", default="circular_corridor")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads of the main process (1: the simulators need the other cores)")
     parser.add_argument("--learning", type=int, metavar="ITERATIONS",
                         help="also compare test scores after this many iterations, per number of workers")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the --learning runs")
-    parser.add_argument("--one", nargs=2, metavar=("BACKEND", "WORKERS"), help=argparse.SUPPRESS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of the --learning runs")
+    parser.add_argument("--one", nargs=3, metavar=("BACKEND", "WORKERS", "ENVS_PER_WORKER"), help=argparse.SUPPRESS)
     parser.add_argument("--one-learning", type=int, metavar="WORKERS", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(measure(args.one[0], int(args.one[1]), args.steps, args.world, args.threads)))
+        print(json.dumps(measure(args.one[0], int(args.one[1]), int(args.one[2]), args.steps, args.world,
+                                 args.threads)))
         return
     if args.one_learning:
-        print(json.dumps(learning(args.one_learning, args.learning, args.world, args.threads, args.seed)))
+        print(json.dumps(learning(args.one_learning, args.learning, args.world, args.threads, args.seeds[0])))
         return
 
     load_at_start = [round(x, 2) for x in os.getloadavg()]  # other jobs on the machine skew every number
     common = ["--steps", str(args.steps), "--world", args.world, "--threads", str(args.threads)]
-    layouts = []
+    layouts, skipped = [], []
     for backend in args.backends:
         if backend == "ray":
             try:
                 import ray  # noqa: F401
             except ImportError:
-                layouts.append({"backend": "ray", "skipped": "ray is not installed: pip install 'torchrl_explore[ray]'"})
+                skipped.append({"backend": "ray", "skipped": "ray is not installed: pip install 'torchrl_explore[ray]'"})
                 continue
-        layouts += [_in_subprocess("--one", backend, str(n), *common) for n in args.workers]
-    for layout in layouts:
-        base = next((x for x in layouts if x.get("backend") == layout.get("backend") and x.get("workers") == 1
-                     and "env_steps_per_s" in x), None)
-        if base is not None and "env_steps_per_s" in layout:
-            layout["env_speedup_vs_1"] = round(layout["env_steps_per_s"] / base["env_steps_per_s"], 2)
+        for n in args.workers:
+            # one simulator per Ray collector; envs per worker mean nothing for the single process
+            per_worker = [1] if backend == "ray" or n == 1 else args.envs_per_worker
+            layouts += [(backend, n, k) for k in per_worker]
+    rounds = [[_in_subprocess("--one", b, str(n), str(k), *common) for b, n, k in layouts]
+              for _ in range(args.repeats)]
     report = {
         "benchmark": "scale",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -196,12 +200,34 @@ def main() -> None:
         "world": args.world,
         "steps": args.steps,
         "torch_threads": args.threads,
-        "layouts": layouts,
+        "repeats": args.repeats,
+        "layouts": [_summary(i, layouts, rounds) for i in range(len(layouts))] + skipped,
     }
     if args.learning:
         report["learning"] = [_in_subprocess("--one-learning", str(n), "--learning", str(args.learning),
-                                             "--seed", str(args.seed), *common) for n in args.workers]
+                                             "--seeds", str(seed), *common)
+                              for seed in args.seeds for n in args.workers]
     print(json.dumps(report, indent=2))
+
+
+def _summary(i: int, layouts: list[tuple], rounds: list[list[dict]]) -> dict:
+    """Layout ``i`` over the rounds: its first round's record, each round's rate and its speedup
+    over the same backend's single worker in that round, and the medians."""
+    backend = layouts[i][0]
+    base = next((j for j, (b, n, _) in enumerate(layouts) if b == backend and n == 1), None)
+    records = [r[i] for r in rounds]
+    if any("env_steps_per_s" not in r for r in records):
+        return next(r for r in records if "env_steps_per_s" not in r)  # the error
+    summary = {**records[0], "env_steps_per_s": [r["env_steps_per_s"] for r in records],
+               "updates_per_s": [r["updates_per_s"] for r in records]}
+    summary["env_steps_per_s_median"] = statistics.median(summary["env_steps_per_s"])
+    summary["updates_per_s_median"] = statistics.median(summary["updates_per_s"])
+    if base is not None and all("env_steps_per_s" in r[base] for r in rounds):
+        summary["env_speedup_vs_1"] = [round(r[i]["env_steps_per_s"] / r[base]["env_steps_per_s"], 2) for r in rounds]
+        summary["env_speedup_vs_1_median"] = statistics.median(summary["env_speedup_vs_1"])
+        summary["updates_speedup_vs_1_median"] = statistics.median(
+            round(r[i]["updates_per_s"] / r[base]["updates_per_s"], 2) for r in rounds)
+    return summary
 
 
 if __name__ == "__main__":

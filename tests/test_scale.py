@@ -57,20 +57,59 @@ def _same_run_shape(run: Path, reference: Path) -> None:
 
 def test_two_workers_write_the_same_run_and_resume(tmp_path, perception, single_run):
     run = tmp_path / "run"
+    # one simulator per worker: with 4 each, 40 frames end no episode, and the run has no episode scores
+    two = Scale(workers=2, envs_per_worker=1)
     result = train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception,
-                   progress=False, scale=Scale(workers=2))
+                   progress=False, scale=two)
     assert result.iterations == 40
     _same_run_shape(run, single_run)
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1  # as many gradient steps as frames
     # a resume with workers starts new episodes and goes on logging where the checkpoint stopped
-    assert train(None, None, run, resume=True, iterations=50, progress=False, scale=Scale(workers=2)).iterations == 50
+    assert train(None, None, run, resume=True, iterations=50, progress=False, scale=two).iterations == 50
     assert run_folder.read_metrics(run)["train/loss"][0][-11:] == list(range(40, 51))
+
+
+def test_pool_frames_chain_per_simulator(perception):
+    """2 workers x 3 simulators: each frame's features are its simulator's previous next-features
+    (the CNN ran once per frame), a finished episode continues from a reset frame under a new
+    trajectory id, and random and policy frames (stacked together by the pool) hold one set of keys."""
+    from torchrl_explore.control.collection import PoolCollector, frames
+    from torchrl_explore.control.network import make_actor, make_exploration_policy
+    from torchrl_explore.control.trainer import TrainEnv
+
+    config = preset("paper", **TINY)
+    policy, _ = make_exploration_policy(make_actor(config.hidden), config)
+    make_env = TrainEnv("straight_corridor", perception, config.env)
+    scale = Scale(workers=2, envs_per_worker=3)
+    collector = PoolCollector(make_env.simulator, make_env.transform(), policy, scale, seed=0,
+                              init_random_frames=20, device="cpu")
+    last, episodes, keys = {}, 0, set()
+    try:
+        for count, (sim, frame) in enumerate(frames(collector, scale)):
+            keys.add(frozenset(frame.keys(True, True)))
+            if sim in last:
+                before = last[sim]
+                if before["next", "done"].item():
+                    episodes += 1
+                    assert frame["collector", "traj_ids"] != before["collector", "traj_ids"]
+                    assert not torch.equal(frame["features"], before["next", "features"])
+                else:
+                    assert frame["collector", "traj_ids"] == before["collector", "traj_ids"]
+                    assert torch.equal(frame["features"], before["next", "features"])
+            last[sim] = frame
+            if count == 300:
+                break
+    finally:
+        collector.shutdown()
+    assert sorted(last) == list(range(6))
+    assert episodes >= 3
+    assert len(keys) == 1 and ("next", "features") in next(iter(keys)) and "depth" not in next(iter(keys))
 
 
 def _kill_a_worker_at(iteration: int):
     def kill(it):
         if it == iteration:
-            workers = mp.active_children()  # ParallelEnv's simulator processes
+            workers = mp.active_children()  # the AsyncEnvPool's simulator processes
             assert len(workers) == 2
             os.kill(workers[0].pid, signal.SIGKILL)
     return kill
@@ -78,11 +117,11 @@ def _kill_a_worker_at(iteration: int):
 
 def test_a_dead_worker_stops_the_run_with_its_checkpoint_intact(tmp_path, perception):
     run = tmp_path / "run"
-    # the worker is named with its pid, or (when the collector has already closed it) by TorchRL's own error
-    with pytest.raises(WorkerError, match=r"worker \d.*(killed by signal 9|exit code -9).*stopped at iteration "
-                                          r"2[67], its last checkpoint \(it_000020\) is intact: resume with --resume"):
+    # found within 0.1 s, while the other worker's frames keep coming: a few iterations later
+    with pytest.raises(WorkerError, match=r"worker \d \(pid \d+, killed by signal 9\) failed: .*stopped at iteration "
+                                          r"(\d+), its last checkpoint \(it_0000([1-3])0\) is intact: resume with --resume"):
         train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception, progress=False,
-              scale=Scale(workers=2), on_iteration=_kill_a_worker_at(25))
+              scale=Scale(workers=2), on_iteration=_kill_a_worker_at(12))
     assert not (run / "policy.pt").exists()  # nothing written after the failure
     assert train(None, None, run, resume=True, progress=False, scale=Scale(workers=2)).iterations == 40
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1

@@ -136,6 +136,16 @@ def test_del_keys_drops_depth_from_data_and_spec(net):
     assert "depth_image" not in env.reset().keys() and "depth_image" not in env.rollout(2)["next"].keys()
 
 
+def test_applied_as_a_module_it_gives_what_the_env_gives(net):
+    """Outside an env (a replay-buffer transform, the worker layout's collector) the Compose
+    is called as a module: the same features, and del_keys drops the depth there too."""
+    env = perceiving(WallApproachEnv(), net, del_keys=True)
+    frame = WallApproachEnv().reset()
+    offline = env.transform(frame.clone())
+    assert "depth_image" not in offline.keys()
+    torch.testing.assert_close(offline["features"], env.reset()["features"])
+
+
 def test_two_worker_parallel_env(net):
     base = ParallelEnv(2, functools.partial(WallApproachEnv, nan_fraction=0.05), mp_start_method="spawn")
     env = perceiving(base, net)

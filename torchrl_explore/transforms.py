@@ -157,10 +157,17 @@ class PerceptionTransform(Transform):
         return maps.reshape(*lead, *self.model.config.feature_shape).to(x.device)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        next_tensordict = super()._call(next_tensordict)
+        return self._drop_inputs(super()._call(next_tensordict))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Applied as a module (a replay-buffer transform, the worker layout's collector): the
+        same output as inside an env, ``del_keys`` included."""
+        return self._drop_inputs(super().forward(tensordict))
+
+    def _drop_inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.del_keys:
-            next_tensordict.exclude(*self.in_keys, inplace=True)
-        return next_tensordict
+            tensordict.exclude(*self.in_keys, inplace=True)
+        return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         with _set_missing_tolerance(self, True):

@@ -1,18 +1,20 @@
 """Where the trainer's frames come from: one simulator, N simulator processes, or Ray collectors.
 
-Three layouts, each built from TorchRL's own classes:
+Three layouts, each built on TorchRL's own classes:
 
 - ``workers=1``: one env in this process under a :class:`~torchrl.collectors.Collector` (the
   paper's loop; a checkpoint holds the running episode, so a resumed run is bit for bit).
-- ``workers=N``: ``TransformedEnv(ParallelEnv(N, simulator), perception)`` under one
-  ``Collector``. Only the pybullet simulators run in the N worker processes; the frozen CNN is
-  the outer transform, so it runs once per step on the batch of N frames, here.
+- ``workers=N``: :class:`PoolCollector`: N processes of ``envs_per_worker`` pybullet simulators
+  each (TorchRL's :class:`~torchrl.envs.AsyncEnvPool`, shared-memory exchange). Only the
+  simulators run there; the frozen CNN and the policy run here, batched over whichever frames
+  are ready, while the workers step their other simulators. No barrier: a worker never waits
+  for the slowest one, and this process never waits for a whole batch.
 - ``ray``: ``Collector(..., backend="ray", num_collectors=N)`` (TorchRL's ``RayCollector``):
   N remote collectors, each with its own env and transform (a remote collector acts on its own
   machine, so the CNN runs there), synchronised so that every batch holds one frame per worker.
 
-A collector batch holds one frame per worker; the trainer consumes them one at a time
-(:func:`frames`), so iterations still count environment frames.
+The trainer consumes the frames one at a time (:func:`frames`), so iterations still count
+environment frames, one gradient step each, whatever the layout.
 """
 
 from __future__ import annotations
@@ -23,9 +25,12 @@ import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
+import numpy as np
+import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import BaseCollector, Collector
-from torchrl.envs import EnvBase, ParallelEnv
+from torchrl.envs import AsyncEnvPool, EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 RAY_INSTALL = "pip install 'torchrl_explore[ray]'"
 
@@ -42,14 +47,21 @@ class Scale:
         workers: simulator processes (or Ray collectors); 1 = the single-process loop.
         ray: ``None`` = processes on this machine; ``"local"`` = a Ray cluster started here for
             this run; otherwise the address of a running cluster (``"auto"``, ``"HOST:6379"``).
+        envs_per_worker: simulators in each worker process (not with Ray). A worker steps one
+            while the others wait for their actions, so it is never idle: with one each, 2
+            workers ran 1.4x one process's frames/s on this 2-core machine; with 4 each, 1.9x
+            (README, Scale).
     """
 
     workers: int = 1
     ray: str | None = None
+    envs_per_worker: int = 4
 
     def __post_init__(self):
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise ValueError(f"--workers must be a whole number >= 1, got {self.workers!r}")
+        for name in ("workers", "envs_per_worker"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
         if self.ray is not None:
             try:
                 import ray  # noqa: F401
@@ -61,33 +73,142 @@ class Scale:
         """Whether a checkpoint can hold the running episode (only the in-process env's)."""
         return self.workers == 1 and self.ray is None
 
-
-def simulators(make_env: Callable[[], EnvBase], workers: int) -> EnvBase:
-    """``make_env()`` itself, or ``ParallelEnv`` of ``workers`` copies of it.
-
-    ``use_buffers=False``: the workers send their frames through pipes and the parent blocks on
-    them. With shared buffers the parent busy-waits on the workers' done flags, which on this
-    2-core machine takes a core from the simulators (measured: 2 workers gave 54 frames/s
-    with buffers against 83 without, while other jobs shared the cores).
-    """
-    return make_env() if workers == 1 else ParallelEnv(workers, make_env, use_buffers=False)
+    @property
+    def simulators(self) -> int:
+        """Simulators stepping at once: one episode tracker each."""
+        return self.workers * (self.envs_per_worker if self.ray is None and self.workers > 1 else 1)
 
 
-def make_collector(env: EnvBase | None, make_env: Callable[[], EnvBase], policy, scale: Scale, *, seed: int,
-                   init_random_frames: int, device) -> BaseCollector:
-    """The collector of ``scale``'s layout, yielding one frame per worker per batch.
+class PoolCollector:
+    """Frames from ``workers`` processes of ``envs_per_worker`` simulators each, acted on here.
+
+    The workers are TorchRL's :class:`~torchrl.envs.AsyncEnvPool` (multiprocessing, shared-memory
+    exchange, ``step_and_maybe_reset``). Each round takes the results of whichever simulators
+    have finished their step, applies ``transform`` (the frozen CNN) once to their next frames,
+    batched, picks their next actions with ``policy`` and sends them back. A finished episode's
+    reset frame is the only frame transformed outside the step that produced it.
+
+    Written here rather than taken from TorchRL's ``AsyncBatchedCollector``, which does the
+    same with a policy server: its server sees only the frames it acts on, so the replay's
+    next-frame features would cost a second CNN pass per frame, and its coordinator threads
+    cost this process 4.7 ms per frame against 3.6 here (147 against 157 frames/s with 2 x 4
+    simulators, measured on this 2-core machine).
+
+    Frames arrive in the order the simulators finish, so a run with workers is not repeatable
+    bit for bit (each simulator's episodes are: they are seeded).
 
     Args:
-        env: the local env (``simulators`` under the transform) for the process layouts; ``None``
-            with Ray, whose collectors build their own.
+        make_simulator: a picklable factory of one simulator (TorchRL env with a ``depth`` frame).
+        transform: what turns a frame into the policy's input (applied as a module).
+        policy: the exploration policy (the trainer's own module: its weights are always current).
+        scale: the layout.
+        seed: seeds the simulators (each its own seed drawn from it).
+        init_random_frames: frames with uniformly random actions before the policy acts.
+        device: where the frames go (the policy's device).
+    """
+
+    def __init__(self, make_simulator: Callable[[], EnvBase], transform, policy, scale: Scale, *, seed: int,
+                 init_random_frames: int, device):
+        n = scale.workers * scale.envs_per_worker
+        seeds = np.random.SeedSequence(seed).generate_state(n).tolist()
+        self.pool = AsyncEnvPool([functools.partial(_seeded, make_simulator, s) for s in seeds],
+                                 backend="multiprocessing", exchange="shm", envs_per_worker=scale.envs_per_worker)
+        self.transform, self.policy, self.device = transform, policy, device
+        self.random_frames = init_random_frames
+        self._raw_keys = [*self.pool.full_observation_spec.keys(True, True), *self.pool.full_done_spec.keys(True, True)]
+        self._reward_keys = list(self.pool.full_reward_spec.keys(True, True))
+        self._action_spec = self.pool.full_action_spec_unbatched
+        self._traj_ids = torch.arange(n)
+
+    @property
+    def processes(self) -> list:
+        """The worker processes (to name the one that died)."""
+        return list(getattr(self.pool, "threads", None) or ())
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        """Batches of transitions (features, action, next features, reward, done flags, the
+        simulator's ``env_index``), one per round, as many frames as simulators were ready."""
+        pool, n = self.pool, self.pool.num_envs
+        pool.async_reset_send(env_index=list(range(n)))
+        reset = self._received(pool.async_reset_recv, min_get=n)
+        root = self._observe(reset.select(*self._raw_keys)).set("env_index", _env_index(reset))
+        frames = 0
+        while True:
+            pool.async_step_and_maybe_reset_send(self._act(root, frames))
+            data, reset = self._received(pool.async_step_and_maybe_reset_recv, min_get=1)
+            data = data.to(self.device)
+            self._observe(data.get("next"))
+            env_index = _env_index(data)
+            data.set(("collector", "traj_ids"), self._traj_ids[env_index])
+            # the next round acts on the next frames, or on the reset frames where an episode ended
+            root = data.get("next").exclude(*self._reward_keys).clone().set("env_index", env_index)
+            done = data.get(("next", "done")).reshape(-1)
+            if done.any():
+                root[done] = self._observe(reset[done].select(*self._raw_keys).to(self.device))
+                self._traj_ids[env_index[done]] = self._traj_ids.max() + 1 + torch.arange(int(done.sum()))
+            frames += data.numel()
+            yield data
+
+    def _received(self, receive, **kwargs):
+        """``receive(**kwargs)``; the pool's error for a dead or failing simulator (a
+        RuntimeError, found within 0.1 s even while the other workers' frames keep coming)
+        becomes one :class:`WorkerError` naming the worker."""
+        try:
+            return receive(**kwargs)
+        except (RuntimeError, OSError, EOFError) as e:
+            raise WorkerError(_describe_failure(e, self.processes)) from e
+
+    def _observe(self, data: TensorDictBase) -> TensorDictBase:
+        """``data`` with its raw frames replaced by the policy's input (the CNN's features)."""
+        with torch.no_grad():
+            return self.transform(data)
+
+    def _act(self, root: TensorDictBase, frames: int) -> TensorDictBase:
+        """The policy's actions, or random ones for the first frames. The policy runs either way:
+        the pool stacks the results of several simulators, and they must hold the same keys."""
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            acted = self.policy(root)
+        if frames < self.random_frames:
+            acted.set("action", self._action_spec.rand(root.shape)["action"].to(root.device))
+        return acted
+
+    def update_policy_weights_(self, *args, **kwargs) -> None:
+        """Nothing to send: the policy acts in this process with the learner's own weights."""
+
+    def shutdown(self) -> None:
+        self.pool.shutdown()
+
+
+def _env_index(data: TensorDictBase) -> torch.Tensor:
+    """The pool's ``env_index`` entry as a tensor (it comes as a tensor or a non-tensor stack)."""
+    index = data.get("env_index")
+    return index if isinstance(index, torch.Tensor) else torch.tensor(index.tolist())
+
+
+def _seeded(make_simulator: Callable[[], EnvBase], seed: int) -> EnvBase:
+    """``make_simulator()`` seeded (runs in the worker; AsyncEnvPool itself has no set_seed)."""
+    env = make_simulator()
+    env.set_seed(seed)
+    return env
+
+
+def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed: int, init_random_frames: int,
+                   device) -> BaseCollector | PoolCollector:
+    """The collector of ``scale``'s layout.
+
+    Args:
         make_env: a picklable factory of one simulator with its transform (what a Ray collector
-            builds remotely; a top-level function or ``functools.partial``).
+            builds remotely), with ``simulator()`` and ``transform()`` for the worker layout.
         policy: the exploration policy; the trainer calls ``update_policy_weights_`` after updates.
         scale: the layout.
-        seed: seeds the remote envs (the local env is seeded by the trainer).
+        env: the in-process env (``make_env()``, already seeded) of the single-process layout.
+        seed: seeds the simulators of the other layouts.
         init_random_frames: random-action frames before the policy acts.
         device: device of the policy and of the collected frames.
     """
+    if scale.ray is None and scale.workers > 1:
+        return PoolCollector(make_env.simulator, make_env.transform(), policy, scale, seed=seed,
+                             init_random_frames=init_random_frames, device=device)
     # total_frames=-1: the trainer stops the loop itself, so the collector never closes the env
     # before the final checkpoint has saved its episode.
     common = dict(frames_per_batch=scale.workers, total_frames=-1, device=device,
@@ -112,45 +233,40 @@ def make_collector(env: EnvBase | None, make_env: Callable[[], EnvBase], policy,
     return collector
 
 
-def frames(collector: BaseCollector, env: EnvBase | None) -> Iterator[tuple[int, TensorDictBase]]:
-    """``(worker, frame)`` pairs, in collection order; a frame has batch size ``[1]``.
+def frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[tuple[int, TensorDictBase]]:
+    """``(simulator, frame)`` pairs, in collection order; a frame has batch size ``[1]``.
 
-    The policy's weights are pushed to the workers before each new batch is collected. A dead
-    or failing worker becomes one :class:`WorkerError` naming it.
+    The policy's weights are pushed to remote copies before each new batch is collected. A
+    dead or failing worker becomes one :class:`WorkerError` naming it.
     """
     batches = iter(collector)
-    remote = env is None or isinstance(getattr(env, "base_env", env), ParallelEnv)
     while True:
         try:
             data = next(batches)
         except StopIteration:
             return
-        except _worker_failures() as e:
-            if not remote:  # the in-process env's own error: not a worker's
-                raise
-            raise WorkerError(_describe_failure(e, env)) from e
-        yield from enumerate(data.reshape(-1).split(1))
+        except _ray_failures() as e:
+            raise WorkerError(_describe_failure(e, ())) from e
+        data = data.reshape(-1)
+        simulators = data.pop("env_index").tolist() if "env_index" in data.keys() else range(data.numel())
+        yield from zip(simulators, data.split(1))
         collector.update_policy_weights_()
 
 
 @functools.cache
-def _worker_failures() -> tuple[type[BaseException], ...]:
-    """What a collector raises when a worker is gone: ParallelEnv's broken pipe, reset
-    connection or end of file, or the RuntimeError of its ``close`` naming the dead worker (the
-    collector shuts down on the way out); Ray's actor and task errors."""
-    failures: tuple[type[BaseException], ...] = (OSError, EOFError, RuntimeError)
+def _ray_failures() -> tuple[type[BaseException], ...]:
+    """What a Ray collector raises when a remote worker is gone (nothing without ray)."""
     try:
         from ray.exceptions import RayError
     except ImportError:
-        return failures
-    return (*failures, RayError)
+        return ()
+    return (RayError,)
 
 
-def _describe_failure(error: BaseException, env: EnvBase | None) -> str:
+def _describe_failure(error: BaseException, processes) -> str:
     first_line = (str(error).strip().splitlines() or [""])[0][:200]
-    dead = [(i, w) for i, w in enumerate(getattr(getattr(env, "base_env", None), "_workers", None) or ())
-            if _exited(w)]
-    # the collector has shut down on the way out, terminating the others: name the first to go
+    dead = [(i, w) for i, w in enumerate(processes) if _exited(w)]
+    # the others may have been terminated on the way out: name the first to go
     first = [(i, w) for i, w in dead if w.exitcode != -signal.SIGTERM] or dead
     who = ", ".join(f"worker {i} (pid {w.pid}, {_exit(w.exitcode)})" for i, w in first) or "a simulator worker"
     return f"{who} failed: {type(error).__name__}: {first_line}"
@@ -169,4 +285,4 @@ def _exit(code: int) -> str:
     return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
 
 
-__all__ = ["RAY_INSTALL", "Scale", "WorkerError", "frames", "make_collector", "simulators"]
+__all__ = ["RAY_INSTALL", "PoolCollector", "Scale", "WorkerError", "frames", "make_collector"]

@@ -49,8 +49,9 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--device", default="cpu", help="torch device of the networks")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
-    parser.add_argument("--threads", type=int, default=2,
-                        help="torch threads (default 2; 1 where other jobs share the CPU, see README, Speed)")
+    parser.add_argument("--threads", type=int,
+                        help="torch threads (default 2, or 1 with --workers or --ray; 1 where other jobs share "
+                             "the CPU, see README, Speed)")
     parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
     parser.add_argument("--finetune-perception", action="store_true",
                         help="train the perception CNN end to end by the DQN loss (slow on a CPU)")
@@ -58,8 +59,11 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
     parser.add_argument("--no-plots", action="store_true", help="skip writing the PNG plots")
     parser.add_argument("--workers", type=int, default=1,
-                        help="simulator processes stepping at once (ParallelEnv; the CNN runs batched in this "
-                             "process); each batch is N frames, still one gradient step per frame (default 1)")
+                        help="simulator processes (default 1: the simulator in this process); the CNN and the "
+                             "policy run batched in this process, still one gradient step per frame")
+    parser.add_argument("--envs-per-worker", type=int, default=Scale.envs_per_worker, metavar="K",
+                        help=f"simulators in each worker process, stepped in turn while the others wait for "
+                             f"their actions (default {Scale.envs_per_worker}; not with --ray)")
     parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                         help="collect with TorchRL's Ray collectors, --workers of them: on a local cluster "
                              "started for the run, or on the cluster at ADDRESS (e.g. auto, HOST:6379); "
@@ -72,7 +76,7 @@ def main(world: str, default_preset: str, description: str, argv: list[str] | No
     parser = build_parser(world, default_preset, description)
     args = parser.parse_args(argv)
     try:
-        scale = Scale(args.workers, args.ray)
+        scale = Scale(args.workers, args.ray, args.envs_per_worker)
         if args.resume:
             result = train(None, None, args.resume, resume=True, device=args.device, logger=args.logger,
                            iterations=args.iterations, threads=args.threads, scale=scale)

@@ -2,12 +2,12 @@
 
 One iteration is one environment step and (once the buffer holds ``learning_starts``
 transitions) one gradient step, as in the paper. With ``Scale(workers=N)`` a collector batch
-holds N frames, one per simulator worker, and each is still one iteration with its gradient
-step (control/collection.py), so runs with any number of workers compare at the same number of
-gradient steps. Every ``q_every`` iterations the mean Q-values
-of a fixed state set are logged (Fig. 5), every ``test_every`` iterations greedy test episodes
-run (Fig. 6), and every ``checkpoint_every`` iterations a checkpoint is written from which
-``resume`` continues bit for bit.
+holds the frames of several simulators, and each is still one iteration with its gradient step
+(control/collection.py), so runs with any number of workers compare at the same number of
+gradient steps. Every ``q_every`` iterations the mean Q-values of a fixed state set are logged
+(Fig. 5), every ``test_every`` iterations greedy test episodes run (Fig. 6), and every
+``checkpoint_every`` iterations a checkpoint is written from which ``resume`` continues (bit
+for bit in the single-process layout).
 """
 
 from __future__ import annotations
@@ -17,13 +17,12 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import torch
 from torch import optim
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
-from torchrl.envs import TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
@@ -33,7 +32,7 @@ from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
 from ..transforms import DepthPreprocess, make_perception_transform
 from . import run_folder
-from .collection import Scale, WorkerError, frames, make_collector, simulators
+from .collection import Scale, WorkerError, frames, make_collector
 from .config import DQNConfig
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
 from .loss import loss_value, make_loss
@@ -55,16 +54,29 @@ class TrainResult:
     """Seconds spent collecting, sampling, updating, evaluating and checkpointing (this session)."""
 
 
-def make_train_env(world, perception, env_overrides: dict, device="cpu", finetune: bool = False,
-                   workers: int = 1) -> TransformedEnv:
-    """GymEnv of the world with the frozen perception Compose; the raw depth is dropped.
+@dataclass(frozen=True)
+class TrainEnv:
+    """The training env: the world's GymEnv with the frozen perception Compose (raw depth dropped).
 
-    With ``finetune`` the CNN is the actor's, so the env only preprocesses the depth. With
-    ``workers`` > 1 the simulators run in a ``ParallelEnv`` and the transform on top of it, so
-    the CNN runs once per step on the whole batch, in this process.
+    A picklable factory (a Ray collector builds the env remotely); its two parts are what the
+    worker layout needs apart: the simulators run in worker processes, the transform here. With
+    ``finetune`` the CNN is the actor's, so the transform only preprocesses the depth.
     """
-    base = simulators(partial(make_gym_env, world, device=device, **env_overrides), workers)
-    return TransformedEnv(base, actor_input_transform(perception, finetune, del_keys=True))
+
+    world: object
+    perception: str | None
+    overrides: dict
+    device: str = "cpu"
+    finetune: bool = False
+
+    def simulator(self) -> EnvBase:
+        return make_gym_env(self.world, device=self.device, **self.overrides)
+
+    def transform(self):
+        return actor_input_transform(self.perception, self.finetune, del_keys=True)
+
+    def __call__(self) -> TransformedEnv:
+        return TransformedEnv(self.simulator(), self.transform())
 
 
 def actor_input_transform(perception, finetune: bool, del_keys: bool = False):
@@ -91,7 +103,7 @@ def train(
     progress: bool = True,
     iterations: int | None = None,
     on_iteration: Callable[[int], None] | None = None,
-    threads: int = 2,
+    threads: int | None = None,
     scale: Scale = Scale(),
 ) -> TrainResult:
     """Train the control network on ``world``; ``out`` is the run folder.
@@ -109,8 +121,9 @@ def train(
         progress: show a progress bar.
         iterations: with ``resume``, a new total to train to (default: the run's own).
         on_iteration: called with the iteration number at the end of each iteration.
-        threads: torch intra-op threads. 2 by default (fastest on a quiet 2-core machine: 55 s
-            per 3,000 iterations against 63 s with 1); where other jobs compete for the cores,
+        threads: torch intra-op threads; ``None``: 2 in the single-process layout (fastest on a
+            quiet 2-core machine: 55 s per 3,000 iterations against 63 s with 1), 1 with workers
+            or Ray (the simulators need the other cores). Where other jobs compete for the cores,
             use 1: torch's spinning worker threads then cost far more than they give (the CNN
             took 74 ms per frame with 2 threads against 2 ms with 1, measured here).
         scale: simulator workers and Ray (control/collection.py); not part of the run's config,
@@ -135,13 +148,13 @@ def train(
         run_folder.create(out, config, worlds, seed, perception)
     name, env_worlds = run_folder.world_label(worlds), run_folder.env_world(worlds)
     perception_path = str(perception) if perception is not None else None
-    torch.set_num_threads(threads)
+    torch.set_num_threads(threads or (2 if scale.exact_resume else 1))
     torch.manual_seed(seed)
 
     # Env, transforms, model, exploration.
     finetune = config.finetune_perception
-    make_env = partial(make_train_env, env_worlds, perception_path, config.env, device, finetune)
-    env = None if scale.ray else make_env(workers=scale.workers)  # Ray's collectors build their own
+    make_env = TrainEnv(env_worlds, perception_path, config.env, device, finetune)
+    env = make_env() if scale.exact_resume else None  # the other layouts' collectors build their own
     if env is not None:
         env.set_seed(seed)
     actor = make_actor(config.hidden, _perception_net(perception_path) if finetune else None).to(device)
@@ -172,12 +185,10 @@ def train(
         eval_states = state.pop("eval_states")
         rng = state.pop("torch_rng")
     env_seed = seed if scale.exact_resume else seed + state["iteration"]  # new episodes on a resume
-    if env is not None and env_seed != seed:
-        env.set_seed(env_seed)
     _episode_trackers(state, scale)
     run_folder.truncate_metrics(out, state["iteration"])  # drop rows logged after that checkpoint
 
-    collector = make_collector(env, make_env, policy, scale, seed=env_seed, device=device,
+    collector = make_collector(make_env, policy, scale, env=env, seed=env_seed, device=device,
                                init_random_frames=max(config.learning_starts - state["iteration"], 0))
     if resume:
         torch.set_rng_state(rng)  # after building the collector, which draws while it sets up
@@ -209,10 +220,10 @@ def train(
                unit="it", disable=not progress)
     try:
         clock[0] = time.perf_counter()
-        batches = frames(collector, env) if state["iteration"] < config.iterations else ()  # a finished run
+        batches = frames(collector, scale) if state["iteration"] < config.iterations else ()  # a finished run
         for worker, data in batches:
             it = state["iteration"] = state["iteration"] + 1
-            buffer.extend(data)
+            buffer.extend(data.select(*loss_module.in_keys))  # random frames carry no action values
             greedy.step(data.numel())
             _track_episode(state, data, log, it, worker)
             lap("collect")
@@ -293,8 +304,8 @@ def _episode_trackers(state: dict, scale: Scale) -> None:
     for the single-process layout; with workers the episodes start again, and so do their
     trackers (also when the checkpoint came from another number of workers)."""
     returns, steps = state.get("episode_return"), state.get("episode_steps")
-    if not scale.exact_resume or not isinstance(returns, list) or len(returns) != scale.workers:
-        returns, steps = [0.0] * scale.workers, [0] * scale.workers
+    if not scale.exact_resume or not isinstance(returns, list) or len(returns) != scale.simulators:
+        returns, steps = [0.0] * scale.simulators, [0] * scale.simulators
     state["episode_return"], state["episode_steps"] = returns, steps
 
 
@@ -320,4 +331,4 @@ def _log_tests(log, tests, it: int) -> float:
     return mean
 
 
-__all__ = ["TrainResult", "make_train_env", "train"]
+__all__ = ["TrainEnv", "TrainResult", "train"]
