@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
@@ -134,7 +135,7 @@ class PoolCollector:
         root = self._observe(reset.select(*self._raw_keys)).set("env_index", _env_index(reset))
         frames = 0
         while True:
-            pool.async_step_and_maybe_reset_send(self._act(root, frames))
+            self._send(self._act(root, frames))
             data, reset = self._received(pool.async_step_and_maybe_reset_recv, min_get=1)
             data = data.to(self.device)
             self._observe(data.get("next"))
@@ -148,6 +149,22 @@ class PoolCollector:
                 self._traj_ids[env_index[done]] = self._traj_ids.max() + 1 + torch.arange(int(done.sum()))
             frames += data.numel()
             yield data
+
+    def _send(self, acted: TensorDictBase) -> None:
+        """Send the actions once every worker's inbox (the pool's one-message input queue) has
+        room: the send puts at most one message in each, so it cannot block, and a worker that
+        died with a message unread is reported instead of blocking the run for ever."""
+        for inbox in self.pool.input_queue:
+            while inbox.full():
+                self._raise_if_a_worker_died()
+                time.sleep(1e-4)
+        self._raise_if_a_worker_died()
+        self.pool.async_step_and_maybe_reset_send(acted)
+
+    def _raise_if_a_worker_died(self) -> None:
+        dead = _dead_workers(self.processes)
+        if dead:
+            raise WorkerError(f"{dead} failed: its process exited")
 
     def _received(self, receive, **kwargs):
         """``receive(**kwargs)``; the pool's error for a dead or failing simulator (a
@@ -265,11 +282,15 @@ def _ray_failures() -> tuple[type[BaseException], ...]:
 
 def _describe_failure(error: BaseException, processes) -> str:
     first_line = (str(error).strip().splitlines() or [""])[0][:200]
+    return f"{_dead_workers(processes) or 'a simulator worker'} failed: {type(error).__name__}: {first_line}"
+
+
+def _dead_workers(processes) -> str:
+    """The exited workers, e.g. "worker 1 (pid 4242, killed by signal 9)"; "" when none has.
+    The others may have been terminated on the way out: the first to go is named."""
     dead = [(i, w) for i, w in enumerate(processes) if _exited(w)]
-    # the others may have been terminated on the way out: name the first to go
     first = [(i, w) for i, w in dead if w.exitcode != -signal.SIGTERM] or dead
-    who = ", ".join(f"worker {i} (pid {w.pid}, {_exit(w.exitcode)})" for i, w in first) or "a simulator worker"
-    return f"{who} failed: {type(error).__name__}: {first_line}"
+    return ", ".join(f"worker {i} (pid {w.pid}, {_exit(w.exitcode)})" for i, w in first)
 
 
 def _exited(process) -> bool:
