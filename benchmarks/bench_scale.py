@@ -16,6 +16,9 @@ the report gives each round and the medians):
   test episodes and checkpoints, which do not depend on the layout.
 - ``cpu_ms_per_frame``: CPU time per frame of the main process (CNN, policy, collector) and
   of all workers together (simulation): on a shared machine these move less than the rates.
+- ``host_cpu``: the shares of the machine's cores that were busy, idle and stolen (a virtual
+  machine waiting for its host) while the collector ran: a rate measured with much stolen time
+  says more about the other tenants than about the layout.
 - ``peak_rss_mb``: the main process's peak resident set, and the largest simulator worker's
   (AsyncEnvPool children) or Ray collector actor's.
 
@@ -69,11 +72,13 @@ def measure(backend: str, workers: int, envs_per_worker: int, steps: int, world:
         if start is None and frames >= WARMUP_FRAMES:
             frames, start = 0, time.perf_counter()
             main_cpu, worker_cpu = time.process_time(), _cpu_s(_worker_pids(scale.ray is not None))
+            host = _host_cpu_ticks()
         elif start is not None and frames >= steps:
             break
     env_steps_per_s = frames / (time.perf_counter() - start)
     cpu_ms_per_frame = {"main": round(1000 * (time.process_time() - main_cpu) / frames, 2),
                         "workers": round(1000 * (_cpu_s(_worker_pids(scale.ray is not None)) - worker_cpu) / frames, 2)}
+    host_cpu = _shares(host, _host_cpu_ticks())
     actor_rss = _ray_actor_peak_rss_mb() if scale.ray else None
     collector.shutdown()
 
@@ -88,6 +93,7 @@ def measure(backend: str, workers: int, envs_per_worker: int, steps: int, world:
         "simulators": scale.simulators,
         "env_steps_per_s": round(env_steps_per_s, 1),
         "cpu_ms_per_frame": cpu_ms_per_frame,
+        "host_cpu": host_cpu,
         "updates_per_s": round(result.iterations / learner_s, 1),
         "split_s": {k: round(v, 2) for k, v in result.timings.items()},
         "peak_rss_mb": {"main": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -120,6 +126,27 @@ def _cpu_s(pids: list[int]) -> float:
             continue
         total += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
     return total / os.sysconf("SC_CLK_TCK")
+
+
+def _host_cpu_ticks() -> list[int] | None:
+    """The machine's CPU ticks so far (``/proc/stat``: user, nice, system, idle, iowait, irq,
+    softirq, steal); None off Linux."""
+    try:
+        return [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    except (OSError, ValueError):
+        return None
+
+
+def _shares(before: list[int] | None, after: list[int] | None) -> dict | None:
+    """How the machine's cores spent the window: busy (anyone's work), idle, and stolen (a
+    virtual machine's cores waiting for the host, which other tenants' load causes: a parallel
+    layout suffers it most, so it is reported beside every rate)."""
+    if before is None or after is None:
+        return None
+    d = [b - a for a, b in zip(before, after)]
+    total = sum(d) or 1
+    return {"busy": round((d[0] + d[1] + d[2] + d[5] + d[6]) / total, 3),
+            "idle": round((d[3] + d[4]) / total, 3), "steal": round(d[7] / total, 3)}
 
 
 def _ray_actor_peak_rss_mb() -> float | None:
@@ -219,7 +246,8 @@ def _summary(i: int, layouts: list[tuple], rounds: list[list[dict]]) -> dict:
     if any("env_steps_per_s" not in r for r in records):
         return next(r for r in records if "env_steps_per_s" not in r)  # the error
     summary = {**records[0], "env_steps_per_s": [r["env_steps_per_s"] for r in records],
-               "updates_per_s": [r["updates_per_s"] for r in records]}
+               "updates_per_s": [r["updates_per_s"] for r in records],
+               "host_cpu": [r["host_cpu"] for r in records]}
     summary["env_steps_per_s_median"] = statistics.median(summary["env_steps_per_s"])
     summary["updates_per_s_median"] = statistics.median(summary["updates_per_s"])
     if base is not None and all("env_steps_per_s" in r[base] for r in rounds):

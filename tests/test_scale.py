@@ -168,3 +168,21 @@ def test_recipe_on_a_local_ray_cluster_writes_the_same_run(tmp_path, perception,
                                                             "--workers", "2", "--ray", "--no-plots", "--out", str(run)])
     assert result.iterations == 40
     _same_run_shape(run, single_run)
+
+
+def test_bench_scale_reports_each_layout_against_one_process():
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_scale.py"
+    done = subprocess.run([sys.executable, str(bench), "--backends", "process", "--workers", "1", "2",
+                           "--envs-per-worker", "2", "--steps", "30", "--world", "straight_corridor"],
+                          capture_output=True, text=True, check=True, timeout=600)
+    report = json.loads(done.stdout[done.stdout.index("{"):])
+    single, pool = report["layouts"]
+    assert (single["simulators"], pool["simulators"]) == (1, 4)
+    for layout in (single, pool):
+        assert layout["env_steps_per_s_median"] > 0 and layout["updates_per_s_median"] > 0
+        (shares,) = layout["host_cpu"]
+        assert shares["busy"] > 0 and abs(sum(shares.values()) - 1) < 0.01
+    assert single["env_speedup_vs_1"] == [1.0]
+    assert pool["env_speedup_vs_1_median"] == round(pool["env_steps_per_s"][0] / single["env_steps_per_s"][0], 2)
+    assert pool["cpu_ms_per_frame"]["workers"] > 0 and pool["peak_rss_mb"]["largest_worker"] > 0
+    assert single["peak_rss_mb"]["largest_worker"] is None
