@@ -5,6 +5,9 @@
     python benchmarks/bench_scale.py --envs-per-worker 1 4 --repeats 3 --backends process
     python benchmarks/bench_scale.py --learning 3000              # + test scores after 3000 gradient steps
 
+Before each round, ``parallel_ceiling``: what two CPU-bound processes get over one on the machine
+at that moment (2.0 on two free cores; a virtual machine's host may lend less: stolen time).
+
 For each layout, in a fresh process (so that peak memory is its own), ``--repeats`` times in
 turn (1, 2, 1, 2, ...: the machine's speed drifts, so each comparison is made within one round;
 the report gives each round and the medians):
@@ -172,6 +175,22 @@ def learning(workers: int, iterations: int, world: str, threads: int, seed: int)
             "test_scores": dict(zip(scores[0], [round(s, 1) for s in scores[1]]))}
 
 
+_BUSY = "import time; s, x = time.perf_counter(), 0\nfor i in range({n}): x += i * i\nprint(time.perf_counter() - s)"
+
+
+def parallel_ceiling(n: int = 20_000_000) -> float:
+    """What 2 processes can get over 1 on this machine right now: the throughput ratio of one
+    CPU-bound loop (pure-Python arithmetic, in a bare interpreter) run alone and then twice at
+    once. 2.0 on 2 free cores; less when the host of a virtual machine lends fewer (stolen time)
+    or other jobs run. Measured before each round, so that every speedup can be read against
+    what the machine gave at the time."""
+    def run(copies: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", _BUSY.format(n=n)], stdout=subprocess.PIPE, text=True)
+                 for _ in range(copies)]
+        return max(float(p.communicate()[0]) for p in procs)
+    return round(2 * run(1) / run(2), 2)
+
+
 def _in_subprocess(*args: str) -> dict:
     out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=False)
     if out.returncode != 0:
@@ -218,8 +237,10 @@ def main() -> None:
             # one simulator per Ray collector; envs per worker mean nothing for the single process
             per_worker = [1] if backend == "ray" or n == 1 else args.envs_per_worker
             layouts += [(backend, n, k) for k in per_worker]
-    rounds = [[_in_subprocess("--one", b, str(n), str(k), *common) for b, n, k in layouts]
-              for _ in range(args.repeats)]
+    rounds, ceilings = [], []
+    for _ in range(args.repeats):
+        ceilings.append(parallel_ceiling())
+        rounds.append([_in_subprocess("--one", b, str(n), str(k), *common) for b, n, k in layouts])
     report = {
         "benchmark": "scale",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -228,6 +249,8 @@ def main() -> None:
         "steps": args.steps,
         "torch_threads": args.threads,
         "repeats": args.repeats,
+        "parallel_ceiling": ceilings,
+        "parallel_ceiling_median": statistics.median(ceilings),
         "layouts": [_summary(i, layouts, rounds) for i in range(len(layouts))] + skipped,
     }
     if args.learning:

@@ -177,6 +177,7 @@ def test_bench_scale_reports_each_layout_against_one_process():
                           capture_output=True, text=True, check=True, timeout=600)
     report = json.loads(done.stdout[done.stdout.index("{"):])
     single, pool = report["layouts"]
+    assert 0 < report["parallel_ceiling_median"] <= 2.5 and len(report["parallel_ceiling"]) == 1
     assert (single["simulators"], pool["simulators"]) == (1, 4)
     for layout in (single, pool):
         assert layout["env_steps_per_s_median"] > 0 and layout["updates_per_s_median"] > 0
