@@ -205,7 +205,7 @@ def main() -> None:
                         help="simulators per worker process (process backend)")
     parser.add_argument("--backends", nargs="+", choices=("process", "ray"), default=["process", "ray"])
     parser.add_argument("--steps", type=int, default=1000, help="frames per measurement (collection and training)")
-    parser.add_argument("--repeats", type=int, default=1, help="rounds of all layouts, in turn")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds of all layouts, in turn")
     parser.add_argument("--world", default="circular_corridor")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads of the main process (1: the simulators need the other cores)")

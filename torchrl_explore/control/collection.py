@@ -49,9 +49,9 @@ class Scale:
         ray: ``None`` = processes on this machine; ``"local"`` = a Ray cluster started here for
             this run; otherwise the address of a running cluster (``"auto"``, ``"HOST:6379"``).
         envs_per_worker: simulators in each worker process (not with Ray). A worker steps one
-            while the others wait for their actions, so it is never idle: with one each, 2
-            workers ran 1.4x one process's frames/s on this 2-core machine; with 4 each, 1.9x
-            (README, Scale).
+            while the others wait for their actions, so it is never idle: on a quiet 2-core
+            machine 2 workers of 1 ran 124 frames/s and 2 of 4 157, against 81-94 for one
+            process (README, Scale).
     """
 
     workers: int = 1
