@@ -173,7 +173,7 @@ def test_recipe_on_a_local_ray_cluster_writes_the_same_run(tmp_path, perception,
 def test_bench_scale_reports_each_layout_against_one_process():
     bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_scale.py"
     done = subprocess.run([sys.executable, str(bench), "--backends", "process", "--workers", "1", "2",
-                           "--envs-per-worker", "2", "--steps", "30", "--world", "straight_corridor"],
+                           "--envs-per-worker", "2", "--steps", "30", "--repeats", "1", "--world", "straight_corridor"],
                           capture_output=True, text=True, check=True, timeout=600)
     report = json.loads(done.stdout[done.stdout.index("{"):])
     single, pool = report["layouts"]
