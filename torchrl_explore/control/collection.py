@@ -110,7 +110,7 @@ class PoolCollector:
 
     def __init__(self, make_simulator: Callable[[], EnvBase], transform, policy, scale: Scale, *, seed: int,
                  init_random_frames: int, device):
-        n = scale.workers * scale.envs_per_worker
+        n = scale.simulators
         seeds = np.random.SeedSequence(seed).generate_state(n).tolist()
         self.pool = AsyncEnvPool([functools.partial(_seeded, make_simulator, s) for s in seeds],
                                  backend="multiprocessing", exchange="shm", envs_per_worker=scale.envs_per_worker)
