@@ -9,13 +9,62 @@ of ``circular_corridor`` is about 131 steps here. ``--preset paper`` is its Tabl
     python recipes/circular_corridor.py --world my_ring.json --out runs/my_ring
 
 The run folder holds config.json, metrics/ (CSV), checkpoints/, policy.pt and the PNG plots.
-The composition (env + frozen perception transform -> collector -> replay buffer -> DQNLoss)
-is ``torchrl_explore.control.trainer.train``, shared by the three recipes.
 """
 
-import sys
+import torch
 
-from torchrl_explore.control.recipe import main
+from torchrl_explore.control import (
+    Checkpointer, Evaluator, Learner, TrainEnv, TrainState, errors_as_exit, finish, make_actor, make_buffer,
+    make_collector, make_exploration_policy, make_loss, make_optimizer, open_run, perception_net, simulator_seed,
+    train_loop,
+)
+
+
+def main(argv=None, on_iteration=None):
+    """Train on the circular corridor; ``argv`` as on the command line (``None``: ``sys.argv``)."""
+    run = open_run(argv, world="circular_corridor", default_preset="paper", description=__doc__)
+    config, scale = run.config, run.scale
+    torch.set_num_threads(run.threads)
+    torch.manual_seed(run.seed)
+
+    # Env: the simulator, then the frozen perception CNN as a TorchRL transform (features 64x15x20).
+    # With workers or Ray the collector builds its own envs from the factory.
+    make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception)
+    env = make_env() if scale.exact_resume else None
+    if env is not None:
+        env.set_seed(run.seed)
+
+    # Model: the control Q-network on the features (or end to end on the depth), epsilon-greedy.
+    cnn = perception_net(run.perception) if config.finetune_perception else None
+    actor = make_actor(config.hidden, cnn).to(run.device)
+    policy, greedy = make_exploration_policy(actor, config)
+
+    # Replay buffer, DQN loss with Algorithm 1's target, optimiser and learning-rate schedule.
+    buffer = make_buffer(config, run.device)
+    loss_module, target_updater = make_loss(actor, config)
+    optimizer, scheduler = make_optimizer(loss_module, config)
+    learner = Learner(loss_module, optimizer, scheduler, target_updater, buffer, config)
+
+    # The paper's evaluation: Q-values of a fixed state set, greedy test episodes, best weights.
+    evaluator = Evaluator(run.out, actor, config, run.env_world, run.perception, run.name, run.seed)
+
+    # Checkpoints hold every part above; a resumed run restores them all before collecting.
+    checkpointer = Checkpointer(run.out, buffer=buffer, env=env, parts=dict(
+        actor=actor, loss=loss_module, optimizer=optimizer, scheduler=scheduler, greedy=greedy, evaluation=evaluator))
+    state = checkpointer.restore() if run.resumed else TrainState()
+    state.start_episodes(scale.simulators, keep=scale.exact_resume)
+
+    # Collector: one simulator here, N worker processes, or Ray collectors (--workers, --ray).
+    collector = make_collector(make_env, policy, scale, env=env, seed=simulator_seed(run.seed, scale, state.iteration),
+                               device=run.device, init_random_frames=max(config.learning_starts - state.iteration, 0))
+    checkpointer.restore_rng()  # after the collector, which draws while it sets up
+
+    result = train_loop(run, collector=collector, buffer=buffer, learner=learner, greedy=greedy,
+                        evaluator=evaluator, checkpointer=checkpointer, state=state, on_iteration=on_iteration)
+    finish(run, result)
+    return result
+
 
 if __name__ == "__main__":
-    main(world="circular_corridor", default_preset="paper", description=__doc__, argv=sys.argv[1:])
+    with errors_as_exit(__file__):
+        main()

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_explore.control.config import preset
-from torchrl_explore.control.loss import algorithm1_targets, loss_value, make_loss
+from torchrl_explore.control.loss import algorithm1_targets, algorithm1_loss, make_loss
 from torchrl_explore.control.network import FEATURE_SHAPE, make_actor
 
 
@@ -58,7 +58,7 @@ def test_paper_loss_targets_and_gradient_match_algorithm1():
     assert torch.allclose(target, y, atol=1e-6)
 
     # The loss equals it, and its gradient is that of a fixed target (none flows through y).
-    got = loss_value(loss_module, batch.clone(), config)
+    got = algorithm1_loss(loss_module, batch.clone(), config)
     assert torch.allclose(got, expected, atol=1e-6)
     grads_got = torch.autograd.grad(got, list(loss_module.value_network_params.values(True, True)))
     grads_expected = torch.autograd.grad(expected, list(net.parameters()))

@@ -17,7 +17,7 @@ def _worlds_list(args) -> None:
 
 
 def _worlds_show(args) -> None:
-    from .plots import save_figure, world_figure
+    from .maps import save_figure, world_figure
     from .worlds import Route, load_world
 
     world = load_world(args.world)
@@ -85,7 +85,7 @@ def _export_policy(args) -> None:
 
 
 def _plot(args) -> None:
-    from .plots import plot_run, plot_seeds
+    from .control.plots import plot_run, plot_seeds
 
     if len(args.run_dir) == 1 and not args.out:
         paths = plot_run(args.run_dir[0])
@@ -118,7 +118,7 @@ def _dataset_info(args) -> None:
         write_text(args.json, json.dumps(info, indent=2))
     if args.strip:
         from .datasets.info import strip_figure
-        from .plots import save_figure
+        from .maps import save_figure
 
         save_figure(strip_figure(args.files[0]), args.strip)
         print(f"wrote {args.strip}")

@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from .envs import CorridorEnv
 from .fileio import write_text
-from .plots import save_figure, world_figure
+from .maps import save_figure, world_figure
 from .teleop import Expert
 
 

@@ -30,9 +30,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Compose, Transform
-from torchrl.envs.transforms.transforms import _apply_to_composite
-from torchrl.envs.transforms.utils import _set_missing_tolerance
 
+from .compat import apply_to_composite, set_missing_tolerance
 from .perception.checkpoint import load_checkpoint, shipped_checkpoint
 from .perception.model import PerceptionConfig, PerceptionNet, preprocess_depth
 
@@ -82,10 +81,10 @@ class DepthPreprocess(Transform):
         return preprocess_depth(depth, self.config)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with _set_missing_tolerance(self, True):
+        with set_missing_tolerance(self, True):
             return self._call(tensordict_reset)
 
-    @_apply_to_composite
+    @apply_to_composite
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         shape = observation_spec.shape
         _check_trailing_shape("DepthPreprocess", self.in_keys, shape, self.config.frame_shape, " metres")
@@ -170,7 +169,7 @@ class PerceptionTransform(Transform):
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with _set_missing_tolerance(self, True):
+        with set_missing_tolerance(self, True):
             return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:

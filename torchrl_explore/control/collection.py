@@ -13,7 +13,7 @@ Three layouts, each built on TorchRL's own classes:
   N remote collectors, each with its own env and transform (a remote collector acts on its own
   machine, so the CNN runs there), synchronised so that every batch holds one frame per worker.
 
-The trainer consumes the frames one at a time (:func:`frames`), so iterations still count
+The trainer consumes the frames one at a time (:func:`iter_frames`), so iterations still count
 environment frames, one gradient step each, whatever the layout.
 """
 
@@ -32,6 +32,8 @@ from tensordict import TensorDictBase
 from torchrl.collectors import BaseCollector, Collector
 from torchrl.envs import AsyncEnvPool, EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..compat import pool_inboxes, pool_processes
 
 RAY_INSTALL = "pip install 'torchrl_explore[ray]'"
 
@@ -124,7 +126,7 @@ class PoolCollector:
     @property
     def processes(self) -> list:
         """The worker processes (to name the one that died)."""
-        return list(getattr(self.pool, "threads", None) or ())
+        return pool_processes(self.pool)
 
     def __iter__(self) -> Iterator[TensorDictBase]:
         """Batches of transitions (features, action, next features, reward, done flags, the
@@ -154,7 +156,7 @@ class PoolCollector:
         """Send the actions once every worker's inbox (the pool's one-message input queue) has
         room: the send puts at most one message in each, so it cannot block, and a worker that
         died with a message unread is reported instead of blocking the run for ever."""
-        for inbox in self.pool.input_queue:
+        for inbox in pool_inboxes(self.pool):
             while inbox.full():
                 self._raise_if_a_worker_died()
                 time.sleep(1e-4)
@@ -209,6 +211,13 @@ def _seeded(make_simulator: Callable[[], EnvBase], seed: int) -> EnvBase:
     return env
 
 
+def simulator_seed(seed: int, scale: Scale, iteration: int) -> int:
+    """The training simulators' seed: the run's. Only the single-process layout's checkpoint
+    holds the running episode; with workers a resumed run starts new episodes, seeded by where
+    it stands, so that they are not the first run's again."""
+    return seed if scale.exact_resume else seed + iteration
+
+
 def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed: int, init_random_frames: int,
                    device) -> BaseCollector | PoolCollector:
     """The collector of ``scale``'s layout.
@@ -250,7 +259,7 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
     return collector
 
 
-def frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[tuple[int, TensorDictBase]]:
+def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[tuple[int, TensorDictBase]]:
     """``(simulator, frame)`` pairs, in collection order; a frame has batch size ``[1]``.
 
     The policy's weights are pushed to remote copies before each new batch is collected. A
@@ -306,4 +315,4 @@ def _exit(code: int) -> str:
     return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
 
 
-__all__ = ["RAY_INSTALL", "PoolCollector", "Scale", "WorkerError", "frames", "make_collector"]
+__all__ = ["RAY_INSTALL", "PoolCollector", "Scale", "WorkerError", "iter_frames", "make_collector", "simulator_seed"]

@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..envs import EnvConfig
+
 
 @dataclass(frozen=True)
 class DQNConfig:
@@ -88,6 +90,7 @@ class DQNConfig:
         for name in ("iterations", "batch_size", "buffer_size", "q_every", "test_every", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        _check_env_options(self.env)
 
     def replace(self, **overrides: Any) -> "DQNConfig":
         """A copy with ``overrides``; an unknown field is an error naming it."""
@@ -99,6 +102,21 @@ class DQNConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _check_env_options(options) -> None:
+    """Refuse an ``env`` entry that is not an :class:`~torchrl_explore.envs.EnvConfig` field, or
+    a value the env refuses, naming it (before a run folder is written)."""
+    if not isinstance(options, dict):
+        raise ValueError(f"DQNConfig.env must be a dict of env options, got {options!r}")
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"DQNConfig.env: unknown env option(s) {unknown}; known: {sorted(known)}")
+    try:
+        EnvConfig(**options)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"DQNConfig.env: {e}") from e
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:

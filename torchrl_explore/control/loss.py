@@ -7,7 +7,8 @@ Algorithm 1 (Tai & Liu 2016, after Mnih et al. 2015), for a sampled transition (
     loss = (y - Q(s, a; theta))^2, no gradient through y
 
 TorchRL's ``DQNLoss`` with a TD(0) estimator computes exactly this (checked by
-tests/test_dqn_loss.py against :func:`algorithm1_targets`); the paper's Caffe ``EuclideanLoss``
+tests/test_dqn_loss.py against :func:`algorithm1_targets`); the loop calls it as
+:func:`algorithm1_loss`; the paper's Caffe ``EuclideanLoss``
 is half the mean squared error, which matters when reproducing its learning rate of 1e-6.
 """
 
@@ -40,7 +41,9 @@ def make_loss(actor, config: DQNConfig) -> tuple[DQNLoss, HardUpdate | None]:
     return loss, updater
 
 
-def loss_value(loss_module: DQNLoss, batch: TensorDictBase, config: DQNConfig) -> torch.Tensor:
-    """The scalar to back-propagate: ``DQNLoss``'s mean, halved for Caffe's EuclideanLoss."""
+def algorithm1_loss(loss_module: DQNLoss, batch: TensorDictBase, config: DQNConfig) -> torch.Tensor:
+    """The scalar the training loop back-propagates: ``DQNLoss``'s mean of (y - Q(s, a))^2 with
+    the target y of :func:`algorithm1_targets` (a target network's Q(s', .) when the config has
+    one; double DQN picks a' with the online network), halved for Caffe's EuclideanLoss."""
     value = loss_module(batch)["loss"]
     return 0.5 * value if config.loss == "caffe_l2" else value

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torchrl.data import PrioritizedSampler
 
+from ..compat import sampler_tree_keys
+
 
 class _FlatTree:
     """The segment-tree interface ``PrioritizedSampler`` uses, over one float64 tensor."""
@@ -47,13 +49,14 @@ class TensorPrioritizedSampler(PrioritizedSampler):
 
     def state_dict(self) -> dict:
         state = super().state_dict()
-        state["_sum_tree"], state["_min_tree"] = self._sum_tree.values.clone(), self._min_tree.values.clone()
+        for key in sampler_tree_keys:
+            state[key] = getattr(self, key).values.clone()
         return state
 
     def load_state_dict(self, state_dict: dict) -> None:
         state = dict(state_dict)
-        sum_values, min_values = state["_sum_tree"], state["_min_tree"]
-        state["_sum_tree"], state["_min_tree"] = _FlatTree(sum_values, "sum"), _FlatTree(min_values, "min")
+        for key, reduce in zip(sampler_tree_keys, ("sum", "min")):
+            state[key] = _FlatTree(state[key], reduce)
         super().load_state_dict(state)
 
 

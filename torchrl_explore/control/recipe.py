@@ -1,18 +1,75 @@
-"""The command line every recipe shares: ``python recipes/<world>.py [options]``.
+"""The command line every recipe shares, and the run it opens: ``python recipes/<world>.py [options]``.
 
 Each recipe fixes its world and default preset; the options are the same for all, and an
-unknown one is an error (argparse), as is an unknown ``--set`` field.
+unknown one is an error (argparse), as are an unknown ``--set`` field and an unknown env option
+(before any run folder is written). :func:`open_run` turns the options into a :class:`Run`: a
+new run folder, or (``--resume``) the one to continue with its own config, worlds and seed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
+from ..envs.corridor_env import world_specs
+from . import run_folder
 from .collection import Scale, WorkerError
 from .config import PRESETS, DQNConfig, preset
-from .trainer import TrainResult, train
+from .metrics import MetricLog, make_logger
+
+DEFAULT_THREADS = 1
+"""Torch threads of a run: 1, because with 2 on a 2-core machine OpenMP's spinning workers
+collapse as soon as another process wants a core (README, Speed)."""
+
+
+@dataclass
+class Run:
+    """An opened run folder and how to run it.
+
+    Attributes:
+        out: the run folder.
+        config: the DQN settings (a resumed run's own, with a new ``iterations`` if given).
+        worlds: the worlds trained on (``World`` objects or "random").
+        seed: seeds torch, the envs and the evaluation.
+        perception: the perception checkpoint (``None``: the shipped weights).
+        resumed: whether the run continues from its last checkpoint.
+        device: torch device of the networks and the replay.
+        threads: torch intra-op threads.
+        scale: simulator workers or Ray collectors.
+        log: the run's metric log (TorchRL logger underneath).
+        progress: show a progress bar.
+        plots: draw the PNG plots at the end.
+        logger: the kind of TorchRL logger ("csv" or "tensorboard").
+    """
+
+    out: Path
+    config: DQNConfig
+    worlds: list
+    seed: int
+    perception: str | None
+    resumed: bool
+    device: str
+    threads: int
+    scale: Scale
+    log: MetricLog
+    progress: bool = True
+    plots: bool = True
+    logger: str = "csv"
+
+    @property
+    def name(self) -> str:
+        """The worlds' label, e.g. "circular_corridor" or "straight_corridor+random"."""
+        return run_folder.world_label(self.worlds)
+
+    @property
+    def env_world(self):
+        """What :class:`~torchrl_explore.envs.CorridorEnv` takes for the run's worlds."""
+        return run_folder.env_world(self.worlds)
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -49,15 +106,16 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     parser.add_argument("--device", default="cpu", help="torch device of the networks")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
-    parser.add_argument("--threads", type=int,
-                        help="torch threads (default 2, or 1 with --workers or --ray; 1 where other jobs share "
-                             "the CPU, see README, Speed)")
+    parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                        help=f"torch threads (default {DEFAULT_THREADS}: holds its speed when other jobs share "
+                             f"the CPU; see README, Speed)")
     parser.add_argument("--prioritized", action="store_true", help="prioritised replay instead of uniform")
     parser.add_argument("--finetune-perception", action="store_true",
                         help="train the perception CNN end to end by the DQN loss (slow on a CPU)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override any DQN option, e.g. --set lr=1e-4 --set target_update=500")
     parser.add_argument("--no-plots", action="store_true", help="skip writing the PNG plots")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--workers", type=int, default=1,
                         help="simulator processes (default 1: the simulator in this process); the CNN and the "
                              "policy run batched in this process, still one gradient step per frame")
@@ -71,36 +129,71 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
     return parser
 
 
-def main(world: str, default_preset: str, description: str, argv: list[str] | None = None) -> TrainResult:
-    """Parse a recipe's options, train, plot; exits with a one-line error on bad input."""
-    parser = build_parser(world, default_preset, description)
-    args = parser.parse_args(argv)
-    try:
-        scale = Scale(args.workers, args.ray, args.envs_per_worker)
-        if args.resume:
-            result = train(None, None, args.resume, resume=True, device=args.device, logger=args.logger,
-                           iterations=args.iterations, threads=args.threads, scale=scale)
-        else:
-            overrides = parse_overrides(args.set)
-            if args.iterations is not None:
-                overrides["iterations"] = args.iterations
-            if args.prioritized:
-                overrides["prioritized"] = True
-            if args.finetune_perception:
-                overrides["finetune_perception"] = True
-            config = preset(args.preset, **overrides)
-            out = args.out or f"runs/{'+'.join(Path(w).stem for w in args.world)}-{args.preset}-seed{args.seed}"
-            result = train(config, args.world, out, seed=args.seed, perception=args.perception,
-                           device=args.device, logger=args.logger, threads=args.threads, scale=scale)
-    except (ValueError, FileNotFoundError) as exc:
-        parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    except WorkerError as exc:
-        parser.exit(1, f"{parser.prog}: error: {exc}\n")
-    if args.logger != "csv":
-        print("plots are drawn from the CSV metrics; with --logger tensorboard, open TensorBoard on the run folder")
-    elif not args.no_plots:
-        from ..plots import plot_run
+def open_run(argv: list[str] | None, *, world: str, default_preset: str, description: str) -> Run:
+    """Parse a recipe's options (``argv``; ``None``: the command line's) and open its run folder.
 
-        for path in plot_run(result.run_dir):
-            print(f"wrote {path}")
-    return result
+    Raises:
+        ValueError: a bad option value, config field, env option or run folder, named.
+    """
+    parser = build_parser(world, default_preset, description)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    scale = Scale(args.workers, args.ray, args.envs_per_worker)
+    if args.resume:
+        out = Path(args.resume)
+        saved = run_folder.read_config(out)
+        config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
+        if args.iterations is not None:
+            config = config.replace(iterations=args.iterations)
+        worlds = run_folder.read_worlds(out)
+    else:
+        out = Path(args.out or f"runs/{'+'.join(Path(w).stem for w in args.world)}-{args.preset}-seed{args.seed}")
+        overrides = parse_overrides(args.set)
+        if args.iterations is not None:
+            overrides["iterations"] = args.iterations
+        if args.prioritized:
+            overrides["prioritized"] = True
+        if args.finetune_perception:
+            overrides["finetune_perception"] = True
+        config = preset(args.preset, **overrides)
+        worlds, seed, perception = world_specs(args.world), args.seed, args.perception
+    # The logger creates the folder: only once every option is known to be good, and before the
+    # run folder's files, so that an unavailable logger fails before anything is written.
+    logger = make_logger(args.logger, out)
+    if not args.resume:
+        run_folder.create(out, config, worlds, seed, perception)
+    return Run(out=out, config=config, worlds=worlds, seed=seed,
+               perception=str(perception) if perception is not None else None, resumed=bool(args.resume),
+               device=args.device, threads=args.threads, scale=scale, log=MetricLog(logger),
+               progress=not args.no_progress, plots=not args.no_plots, logger=args.logger)
+
+
+@contextlib.contextmanager
+def errors_as_exit(script: str):
+    """For a recipe's ``__main__``: bad input (a ValueError or missing file) ends it with one line
+    and exit code 2, a dead worker with one line naming it and exit code 1; no traceback."""
+    prog = os.path.basename(script)
+    try:
+        yield
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except WorkerError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def finish(run: Run, result) -> None:
+    """The recipe's last step: the run's plots (drawn from the CSV metrics)."""
+    if run.logger != "csv":
+        print("plots are drawn from the CSV metrics; with --logger tensorboard, open TensorBoard on the run folder")
+        return
+    if not run.plots:
+        return
+    from .plots import plot_run
+
+    for path in plot_run(result.run_dir):
+        print(f"wrote {path}")
+
+
+__all__ = ["DEFAULT_THREADS", "Run", "build_parser", "errors_as_exit", "finish", "open_run",
+           "parse_overrides"]

@@ -6,6 +6,10 @@ feature maps: 768 MB) at every checkpoint; at the paper's one checkpoint per 300
 is most of a run's time. A ring buffer's content is fully determined by its last ``capacity``
 writes and its write count, so the checkpoint keeps the deltas that cover those writes and the
 restore replays them into the same slots (same cursor, same write count) the buffer had.
+
+Which deltas a checkpoint needs is worked out from the previous checkpoint's record, never from
+the files in the folder: a run killed after writing a delta but before naming its checkpoint
+leaves that delta behind, and it must not be mistaken for part of the buffer later.
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from ..fileio import atomic_path
+from ..compat import restore_writer_position
+from ..fileio import atomic_path, remove_temporaries
 
 
 class ReplayDeltas:
@@ -28,25 +33,35 @@ class ReplayDeltas:
     def __init__(self, folder: Path):
         self.folder = Path(folder)
 
-    def save(self, buffer, since: int) -> dict:
-        """Write the transitions written after write count ``since``; returns what a checkpoint
-        must record to restore the buffer (the files it needs, writer and sampler state)."""
+    def save(self, buffer, previous: dict | None) -> dict:
+        """Write the transitions written since the ``previous`` record (``None``: since the
+        start); returns what a checkpoint must record to restore the buffer (the delta files it
+        needs, the write count, the sampler state)."""
         capacity = buffer.storage.max_size
         end = buffer.write_count
+        since = previous["write_count"] if previous else 0
         start = max(since, end - capacity)
+        needed = [name for name in (previous["deltas"] if previous else []) if _span(name)[1] > end - capacity]
         if end > start:
             slots = torch.arange(start, end) % capacity
             data: TensorDictBase = buffer.storage[slots]
-            with atomic_path(self.folder / f"delta_{start:07d}_{end:07d}.pt") as tmp:
+            name = f"delta_{start:07d}_{end:07d}.pt"
+            with atomic_path(self.folder / name, crash_points=True) as tmp:
                 torch.save(data.to_dict(), tmp)
-        needed = [p.name for p in self._deltas() if _span(p)[1] > end - capacity and _span(p)[1] <= end]
+            needed.append(name)
         return {"deltas": needed, "write_count": end, "sampler": buffer.sampler.state_dict()}
 
-    def prune(self, keep: list[str]) -> None:
-        """Delete delta files that no checkpoint in ``keep`` needs."""
-        for path in self._deltas():
+    def prune(self, keep: set[str]) -> None:
+        """Delete the delta files that no checkpoint in ``keep`` needs, and the temporary files
+        of writes a killed process never finished."""
+        for path in self.folder.glob("delta_*.pt"):
             if path.name not in keep:
                 path.unlink(missing_ok=True)
+        remove_temporaries(self.folder, "delta_*")
+
+    def missing(self, record: dict) -> list[str]:
+        """The delta files ``record`` needs that are not in the folder."""
+        return [name for name in record["deltas"] if not (self.folder / name).exists()]
 
     def load(self, buffer, record: dict) -> None:
         """Rebuild ``buffer`` (empty, same capacity) as it was when ``record`` was saved."""
@@ -55,27 +70,25 @@ class ReplayDeltas:
         live = min(end, capacity)
         if live == 0:
             return
+        missing = self.missing(record)
+        if missing:
+            raise FileNotFoundError(f"replay checkpoint file {self.folder / missing[0]} is missing; "
+                                    f"the run cannot resume bit for bit")
         parts = []
         for name in record["deltas"]:
-            path = self.folder / name
-            if not path.exists():
-                raise FileNotFoundError(f"replay checkpoint file {path} is missing; the run cannot resume bit for bit")
-            data = torch.load(path, map_location="cpu", weights_only=True)
-            parts.append((_span(path), TensorDict(data, batch_size=[_span(path)[1] - _span(path)[0]])))
+            data = torch.load(self.folder / name, map_location="cpu", weights_only=True)
+            start, stop = _span(name)
+            parts.append((start, TensorDict(data, batch_size=[stop - start])))
         transitions = torch.cat([td for _, td in parts])
-        first = parts[0][0][0]
-        transitions = transitions[end - live - first:]
+        transitions = transitions[end - live - parts[0][0]:]
         if transitions.shape[0] != live:
             raise ValueError(f"replay checkpoint in {self.folder} covers {transitions.shape[0]} of the "
                              f"{live} transitions it needs")
-        buffer.writer.load_state_dict({"_cursor": (end - live) % capacity, "_write_count": end - live})
+        restore_writer_position(buffer.writer, cursor=(end - live) % capacity, write_count=end - live)
         buffer.extend(transitions)
         buffer.sampler.load_state_dict(record["sampler"])
 
-    def _deltas(self) -> list[Path]:
-        return sorted(self.folder.glob("delta_*.pt"))
 
-
-def _span(path: Path) -> tuple[int, int]:
-    _, start, end = path.stem.split("_")
+def _span(name: str) -> tuple[int, int]:
+    _, start, end = Path(name).stem.split("_")
     return int(start), int(end)

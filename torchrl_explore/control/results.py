@@ -66,7 +66,7 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
 
 
 def _draw_episodes(report: dict, world, path: Path) -> None:
-    from ..plots import save_figure, world_figure
+    from ..maps import save_figure, world_figure
 
     labels = [f"{e['steps']} steps, {e['cause']}" for e in report["episodes"]]
     fig = world_figure(world, report.pop("trajectories"), labels,

@@ -3,15 +3,10 @@
     RUN/config.json                  resolved DQN config, world name(s), seed, versions
     RUN/worlds.json                  the worlds trained on (each world's JSON, or "random")
     RUN/metrics/scalars/*/*.csv      TorchRL CSV logger output (step,value rows)
-    RUN/checkpoints/latest           name of the newest complete checkpoint
-    RUN/checkpoints/it_000300/       state.pt (nets, optimiser, schedule, RNG, env, replay record)
-    RUN/replay/delta_*.pt            replay transitions, saved incrementally (replay_checkpoint.py)
+    RUN/checkpoints/, RUN/replay/    resumable checkpoints (checkpointer.py)
     RUN/policy.pt                    what ``torchrl-explore evaluate`` loads (the last weights)
     RUN/policy_best.pt               the weights of the best greedy test so far
     RUN/*.png                        plots (``torchrl-explore plot RUN``)
-
-Checkpoints are written into a fresh folder and only then named in ``latest`` (atomically), so a
-run killed mid-checkpoint resumes from the previous one.
 """
 
 from __future__ import annotations
@@ -19,10 +14,8 @@ from __future__ import annotations
 import json
 import os
 import platform
-import shutil
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from .. import __version__
@@ -32,7 +25,6 @@ from ..envs.corridor_env import RANDOM_WORLDS
 from ..worlds import parse_world
 from .config import DQNConfig
 from .network import ControlNet, control_net, finetuned_perception, make_actor
-from .replay_checkpoint import ReplayDeltas
 
 POLICY_FORMAT = "torchrl_explore.policy"
 POLICY_VERSION = 1
@@ -91,96 +83,6 @@ def _versions() -> dict:
             "tensordict": tensordict.__version__, "python": platform.python_version()}
 
 
-# -- checkpoints ----------------------------------------------------------------------------------
-def save_checkpoint(out: Path, state: dict, eval_states: torch.Tensor, *, actor, loss_module, optimizer, scheduler,
-                    greedy, buffer, env) -> Path:
-    """Write everything needed to continue bit for bit; returns the checkpoint folder.
-
-    ``state`` is the training loop's own state; its ``"replay_saved"`` entry (the buffer's write
-    count at the previous checkpoint) is updated here.
-    """
-    root = out / "checkpoints"
-    folder = root / f"it_{state['iteration']:06d}"
-    if folder.exists():
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True)
-    deltas = ReplayDeltas(out / "replay")
-    replay = deltas.save(buffer, since=state.get("replay_saved", 0))
-    state["replay_saved"] = replay["write_count"]
-    env_state = None  # env=None: the episodes run in worker processes and start again on resume
-    if env is not None:
-        env_state = env.get_state()
-        env_state["physics"] = torch.frombuffer(bytearray(env_state["physics"]), dtype=torch.uint8)
-    payload = {
-        "state": state,
-        "eval_states": eval_states,
-        "replay": replay,
-        "actor": actor.state_dict(),
-        "loss": loss_module.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
-        "greedy": greedy.state_dict(),
-        "torch_rng": torch.get_rng_state(),
-        "numpy_rng": _numpy_rng_state(),  # TorchRL's prioritised sampler draws from numpy's global RNG
-        "env": env_state,
-    }
-    with atomic_path(folder / "state.pt") as tmp:
-        torch.save(payload, tmp)
-    write_text(root / "latest", folder.name)
-    for old in root.glob("it_*"):
-        if old.name != folder.name:
-            shutil.rmtree(old, ignore_errors=True)
-    deltas.prune(keep=replay["deltas"])
-    return folder
-
-
-def load_checkpoint(out: Path, *, actor, loss_module, optimizer, scheduler, greedy, buffer, env) -> dict:
-    """Restore the newest checkpoint into the given objects; returns the loop's state dict.
-
-    The env's running episode is restored on its next reset (the collector's first). The torch
-    RNG state comes back under ``"torch_rng"``: set it once the collector is built, so that the
-    collector continues with the draws it would have made.
-    """
-    payload = _read_latest(out)
-    if payload is None:
-        raise RunFolderError(f"{out} has no checkpoint to resume from")
-    actor.load_state_dict(payload["actor"])
-    loss_module.load_state_dict(payload["loss"])
-    optimizer.load_state_dict(payload["optimizer"])
-    scheduler.load_state_dict(payload["scheduler"])
-    greedy.load_state_dict(payload["greedy"])
-    ReplayDeltas(out / "replay").load(buffer, payload["replay"])
-    _set_numpy_rng_state(payload["numpy_rng"])
-    env_state = payload["env"]
-    if env is not None and env_state is not None:  # None on either side: the episode starts anew
-        env_state["physics"] = env_state["physics"].numpy().tobytes()
-        env.restore_on_next_reset(env_state)
-    return payload["state"] | {"torch_rng": payload["torch_rng"], "eval_states": payload["eval_states"]}
-
-
-def _read_latest(out: Path) -> dict | None:
-    """The newest complete checkpoint's ``state.pt`` (weights-only), or None if there is none."""
-    latest = out / "checkpoints" / "latest"
-    if not latest.exists():
-        return None
-    path = out / "checkpoints" / latest.read_text().strip() / "state.pt"
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise RunFolderError(f"{path} cannot be read: {str(e).splitlines()[0][:200]}") from e
-
-
-def _numpy_rng_state() -> dict:
-    name, keys, pos, has_gauss, cached = np.random.get_state()
-    return {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-            "has_gauss": int(has_gauss), "cached": float(cached)}
-
-
-def _set_numpy_rng_state(state: dict) -> None:
-    np.random.set_state((state["name"], state["keys"].numpy().astype(np.uint32), state["pos"],
-                         state["has_gauss"], state["cached"]))
-
-
 def truncate_metrics(out: Path, iteration: int) -> None:
     """Drop metric rows logged after ``iteration`` (a killed run logged past its last checkpoint)."""
     for csv in (out / "metrics" / "scalars").rglob("*.csv"):
@@ -203,12 +105,6 @@ def read_metrics(out: Path) -> dict[str, tuple[list[int], list[float]]]:
                 values.append(float(v))
         metrics[csv.relative_to(root).with_suffix("").as_posix()] = (steps, values)
     return metrics
-
-
-def load_tests(out: Path) -> list[dict]:
-    """The test episodes (with trajectories) kept in the newest checkpoint."""
-    payload = _read_latest(out)
-    return payload["state"]["tests"] if payload is not None else []
 
 
 # -- the policy file ------------------------------------------------------------------------------

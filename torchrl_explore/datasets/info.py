@@ -85,7 +85,7 @@ def strip_figure(path: str | os.PathLike, per_label: int = 3, topics: Topics = T
     Returns:
         A matplotlib ``Figure`` (save it with :func:`torchrl_explore.plots.save_figure`).
     """
-    from ..plots import Figure  # the project's matplotlib set-up (Agg backend)
+    from ..maps import Figure  # the project's matplotlib set-up (Agg backend)
     from .reader import read_recording
 
     rec = read_recording(path, topics)

@@ -9,7 +9,7 @@ from matplotlib import patches
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ..plots import draw_world
+from ..maps import draw_world
 from ..sim import DepthCamera
 from ..worlds import World
 

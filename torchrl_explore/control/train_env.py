@@ -1,0 +1,70 @@
+"""The training env: the world's simulator as a TorchRL env, the frozen perception CNN on top.
+
+    simulator (GymEnv of CorridorEnv: ``depth`` 120x160 m)
+        -> DepthPreprocess -> PerceptionTransform (frozen CNN: ``features`` 64x15x20)
+
+With end-to-end fine-tuning the CNN belongs to the actor, and the transform only preprocesses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torchrl.envs import EnvBase, TransformedEnv
+
+from ..envs import CorridorEnv, make_gym_env
+from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
+from ..perception.model import PerceptionNet
+from ..transforms import DepthPreprocess, make_perception_transform
+
+
+@dataclass(frozen=True)
+class TrainEnv:
+    """A picklable factory of the training env (a Ray collector builds it remotely). Its two
+    parts are what the worker layout needs apart: the simulators run in worker processes, the
+    transform in the learner's.
+
+    Args:
+        world: what :class:`~torchrl_explore.envs.CorridorEnv` takes (a world, "random", a list).
+        perception: perception checkpoint; ``None`` = the shipped weights.
+        overrides: :class:`~torchrl_explore.envs.EnvConfig` fields (the DQN config's ``env``).
+        device: device of the env's tensors.
+        finetune: the CNN is the actor's (end to end); the transform only preprocesses.
+    """
+
+    world: object
+    perception: str | None
+    overrides: dict
+    device: str = "cpu"
+    finetune: bool = False
+
+    def simulator(self) -> EnvBase:
+        return make_gym_env(self.world, device=self.device, **self.overrides)
+
+    def transform(self):
+        return actor_input_transform(self.perception, self.finetune, del_keys=True)
+
+    def __call__(self) -> TransformedEnv:
+        return TransformedEnv(self.simulator(), self.transform())
+
+
+def actor_input_transform(perception, finetune: bool, del_keys: bool = False):
+    """What turns a ``depth`` frame into the actor's input: the perception Compose, or (end to
+    end) its :class:`DepthPreprocess` alone."""
+    if finetune:
+        return DepthPreprocess(perception_net(perception).config)
+    return make_perception_transform(perception, del_keys=del_keys)
+
+
+def perception_net(perception) -> PerceptionNet:
+    """The perception CNN of a checkpoint (``None``: the shipped weights)."""
+    return load_checkpoint(perception if perception is not None else shipped_checkpoint())
+
+
+def make_test_env(world, overrides: dict) -> CorridorEnv:
+    """The plain gymnasium env of the test episodes: jittered starts, scored with the paper's
+    reward whatever reward trains, so that every run's test scores compare."""
+    return CorridorEnv(world, **{**overrides, "start": "jitter", "reward": "paper"})
+
+
+__all__ = ["TrainEnv", "actor_input_transform", "make_test_env", "perception_net"]
