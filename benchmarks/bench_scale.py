@@ -51,7 +51,8 @@ from torchrl_explore.control import run_folder
 from torchrl_explore.control.collection import Scale, make_collector
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor, make_exploration_policy
-from torchrl_explore.control.trainer import TrainEnv, train
+from torchrl_explore.control.recipe import run_recipe as train
+from torchrl_explore.control.train_env import TrainEnv
 from torchrl_explore.envs.corridor_env import world_specs
 
 WARMUP_FRAMES = 20

@@ -18,7 +18,7 @@ import resource
 import tempfile
 
 from torchrl_explore.control.config import preset
-from torchrl_explore.control.trainer import train
+from torchrl_explore.control.recipe import run_recipe as train
 
 
 def main() -> None:

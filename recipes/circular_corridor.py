@@ -11,6 +11,7 @@ of ``circular_corridor`` is about 131 steps here. ``--preset paper`` is its Tabl
 The run folder holds config.json, metrics/ (CSV), checkpoints/, policy.pt and the PNG plots.
 """
 
+import numpy as np
 import torch
 
 from torchrl_explore.control import (
@@ -26,6 +27,7 @@ def main(argv=None, on_iteration=None):
     config, scale = run.config, run.scale
     torch.set_num_threads(run.threads)
     torch.manual_seed(run.seed)
+    np.random.seed(run.seed)  # TorchRL's prioritised sampler draws from numpy's global RNG
 
     # Env: the simulator, then the frozen perception CNN as a TorchRL transform (features 64x15x20).
     # With workers or Ray the collector builds its own envs from the factory.

@@ -27,3 +27,11 @@ def box_room(size=4.0, wall_x=None, name="room"):
     if wall_x is not None:
         walls.append({"from": [wall_x, -h], "to": [wall_x, h]})
     return {"name": name, "walls": walls, "start_poses": [[0.0, 0.0, 0.0]], "route": [[0, 0], [1, 0]]}
+
+
+
+def train(config, world, out, **kwargs):
+    """Train as a user does, through a recipe's command line, in this process (see run_recipe)."""
+    from torchrl_explore.control.recipe import run_recipe
+
+    return run_recipe(config, world, out, **kwargs)

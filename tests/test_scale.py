@@ -11,13 +11,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import train
 import torch
 
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.collection import Scale, WorkerError
 from torchrl_explore.control.config import preset
-from torchrl_explore.control.recipe import main as recipe_main
-from torchrl_explore.control.trainer import train
+from torchrl_explore.control.recipe import load_recipe
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -36,7 +36,7 @@ def perception(tmp_path_factory):
 def single_run(tmp_path_factory, perception):
     """The single-process run that the other layouts are compared with."""
     run = tmp_path_factory.mktemp("single") / "run"
-    train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception, progress=False)
+    train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception)
     return run
 
 
@@ -60,12 +60,12 @@ def test_two_workers_write_the_same_run_and_resume(tmp_path, perception, single_
     # one simulator per worker: with 4 each, 40 frames end no episode, and the run has no episode scores
     two = Scale(workers=2, envs_per_worker=1)
     result = train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception,
-                   progress=False, scale=two)
+                   scale=two)
     assert result.iterations == 40
     _same_run_shape(run, single_run)
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1  # as many gradient steps as frames
     # a resume with workers starts new episodes and goes on logging where the checkpoint stopped
-    assert train(None, None, run, resume=True, iterations=50, progress=False, scale=two).iterations == 50
+    assert train(None, None, run, resume=True, iterations=50, scale=two).iterations == 50
     assert run_folder.read_metrics(run)["train/loss"][0][-11:] == list(range(40, 51))
 
 
@@ -73,9 +73,9 @@ def test_pool_frames_chain_per_simulator(perception):
     """2 workers x 3 simulators: each frame's features are its simulator's previous next-features
     (the CNN ran once per frame), a finished episode continues from a reset frame under a new
     trajectory id, and random and policy frames (stacked together by the pool) hold one set of keys."""
-    from torchrl_explore.control.collection import PoolCollector, frames
+    from torchrl_explore.control.collection import PoolCollector, iter_frames
     from torchrl_explore.control.network import make_actor, make_exploration_policy
-    from torchrl_explore.control.trainer import TrainEnv
+    from torchrl_explore.control.train_env import TrainEnv
 
     config = preset("paper", **TINY)
     policy, _ = make_exploration_policy(make_actor(config.hidden), config)
@@ -85,7 +85,7 @@ def test_pool_frames_chain_per_simulator(perception):
                               init_random_frames=20, device="cpu")
     last, episodes, keys = {}, 0, set()
     try:
-        for count, (sim, frame) in enumerate(frames(collector, scale)):
+        for count, (sim, frame) in enumerate(iter_frames(collector, scale)):
             keys.add(frozenset(frame.keys(True, True)))
             if sim in last:
                 before = last[sim]
@@ -120,23 +120,21 @@ def test_a_dead_worker_stops_the_run_with_its_checkpoint_intact(tmp_path, percep
     # found within 0.1 s, while the other worker's frames keep coming: a few iterations later
     with pytest.raises(WorkerError, match=r"worker \d \(pid \d+, killed by signal 9\) failed: .*stopped at iteration "
                                           r"(\d+), its last checkpoint \(it_0000([1-3])0\) is intact: resume with --resume"):
-        train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception, progress=False,
+        train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception,
               scale=Scale(workers=2), on_iteration=_kill_a_worker_at(12))
     assert not (run / "policy.pt").exists()  # nothing written after the failure
-    assert train(None, None, run, resume=True, progress=False, scale=Scale(workers=2)).iterations == 40
+    assert train(None, None, run, resume=True, scale=Scale(workers=2)).iterations == 40
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1
 
 
-def test_bad_scale_options_get_one_line_errors(tmp_path, capsys, monkeypatch):
+def test_bad_scale_options_get_one_line_errors(tmp_path, monkeypatch):
+    recipe = load_recipe("straight_corridor")
     for argv in (["--workers", "0"], ["--workers", "-2"]):
-        with pytest.raises(SystemExit) as exit_:
-            recipe_main("straight_corridor", "paper", "", [*argv, "--out", str(tmp_path / "x")])
-        assert exit_.value.code == 2
-        assert "--workers must be a whole number >= 1" in capsys.readouterr().err
+        with pytest.raises(ValueError, match="--workers must be a whole number >= 1"):
+            recipe.main([*argv, "--out", str(tmp_path / "x")])
     monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
-    with pytest.raises(SystemExit):
-        recipe_main("straight_corridor", "paper", "", ["--ray", "--out", str(tmp_path / "x")])
-    assert "install it with pip install 'torchrl_explore[ray]'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"install it with pip install 'torchrl_explore\[ray\]'"):
+        recipe.main(["--ray", "--out", str(tmp_path / "x")])
     assert not (tmp_path / "x").exists()
 
 

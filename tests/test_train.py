@@ -8,12 +8,13 @@ import os
 import signal
 
 import pytest
+from conftest import train
 import torch
 
 from torchrl_explore.cli import main as cli_main
 from torchrl_explore.control import run_folder
+from torchrl_explore.control.checkpointer import load_tests
 from torchrl_explore.control.config import preset
-from torchrl_explore.control.trainer import train
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -32,7 +33,7 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     from conftest import box_room
 
     run = tmp_path / "run"
-    result = train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception, progress=False)
+    result = train(preset("paper", **TINY), "straight_corridor", run, seed=1, perception=perception)
     assert result.iterations == 40
     config = json.loads((run / "config.json").read_text())
     assert config["dqn"]["gamma"] == 0.85 and config["world"] == "straight_corridor" and "torchrl" in config["versions"]
@@ -42,7 +43,7 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     assert metrics["eval/test_score"][0] == [20, 40]
     assert (run / "checkpoints" / "latest").read_text() == "it_000040"
     assert (run / "policy_best.pt").exists()
-    assert run_folder.load_tests(run)[-1]["episodes"][0]["trajectory"]
+    assert load_tests(run)[-1]["episodes"][0]["trajectory"]
 
     assert cli_main(["plot", str(run)]) == 0
     for png in ("loss.png", "q_values.png", "test_scores.png", "trajectories.png"):
@@ -63,7 +64,7 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     assert all(e["cause"] == "time_limit" or e["steps"] <= 5 for e in report["episodes"])
 
     with pytest.raises(run_folder.RunFolderError, match="already holds a run"):
-        train(preset("paper", **TINY), "straight_corridor", run, perception=perception, progress=False)
+        train(preset("paper", **TINY), "straight_corridor", run, perception=perception)
 
 
 def test_bad_policy_files_get_clear_errors(tmp_path):
@@ -81,13 +82,13 @@ def _train_and_die(run, perception, die_at):
         if it == die_at:
             os.kill(os.getpid(), signal.SIGKILL)
 
-    train(preset("paper", **TINY), "circular_corridor", run, seed=3, perception=perception, progress=False,
+    train(preset("paper", **TINY), "circular_corridor", run, seed=3, perception=perception,
           on_iteration=die)
 
 
 def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     whole = tmp_path / "whole"
-    train(preset("paper", **TINY), "circular_corridor", whole, seed=3, perception=perception, progress=False)
+    train(preset("paper", **TINY), "circular_corridor", whole, seed=3, perception=perception)
 
     killed = tmp_path / "killed"
     proc = mp.get_context("spawn").Process(target=_train_and_die, args=(killed, perception, 27))
@@ -95,9 +96,9 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     proc.join(timeout=300)
     assert proc.exitcode == -signal.SIGKILL
     assert (killed / "checkpoints" / "latest").read_text() == "it_000020"  # killed between checkpoints
-    assert max(run_folder.read_metrics(killed)["train/loss"][0]) == 27  # it had logged past it
+    assert max(run_folder.read_metrics(killed)["train/loss"][0]) == 20  # metrics are written at each checkpoint
 
-    train(None, None, killed, resume=True, progress=False)
+    train(None, None, killed, resume=True)
     a, b = run_folder.read_metrics(whole), run_folder.read_metrics(killed)
     assert a.keys() == b.keys()
     for key in a:
@@ -107,7 +108,7 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     pb = torch.load(killed / "policy.pt", weights_only=True)["control"]
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
     # resuming a finished run trains no further
-    assert train(None, None, killed, resume=True, progress=False).iterations == 40
+    assert train(None, None, killed, resume=True).iterations == 40
     assert run_folder.read_metrics(killed)["train/loss"] == b["train/loss"]
 
 
@@ -118,7 +119,7 @@ def test_prioritized_replay_runs_through_the_same_loop(tmp_path, perception):
 
     assert isinstance(make_prioritized_sampler(10), PrioritizedSampler)  # the buffer's priority path applies
     run = tmp_path / "prio"
-    train(preset("paper", **TINY, prioritized=True), "straight_corridor", run, perception=perception, progress=False)
+    train(preset("paper", **TINY, prioritized=True), "straight_corridor", run, perception=perception)
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1
 
 
@@ -131,7 +132,7 @@ def test_unavailable_logger_fails_before_writing(tmp_path, perception):
         pytest.skip("tensorboard is installed here")
     with pytest.raises(ValueError, match="logger 'tensorboard' is not available"):
         train(preset("paper", **TINY), "straight_corridor", tmp_path / "tb", perception=perception,
-              logger="tensorboard", progress=False)
+              logger="tensorboard")
     assert not (tmp_path / "tb").exists()
 
 
@@ -140,7 +141,7 @@ def test_finetune_perception_trains_the_cnn_and_ships_it_in_the_policy(tmp_path,
 
     run = tmp_path / "ft"
     config = preset("tuned", **{**TINY, "finetune_perception": True, "lr": 1e-3})
-    train(config, "straight_corridor", run, perception=perception, progress=False)
+    train(config, "straight_corridor", run, perception=perception)
     assert run_folder.read_config(run)["dqn"]["finetune_perception"] is True
     assert len(run_folder.read_metrics(run)["train/loss"][0]) == 40 - 8 + 1
     start = load_checkpoint(perception).state_dict()
@@ -155,5 +156,5 @@ def test_finetune_perception_trains_the_cnn_and_ships_it_in_the_policy(tmp_path,
 
 def _frozen_policy(tmp_path, perception):
     run = tmp_path / "frozen"
-    train(preset("tuned", **{**TINY, "iterations": 10}), "straight_corridor", run, perception=perception, progress=False)
+    train(preset("tuned", **{**TINY, "iterations": 10}), "straight_corridor", run, perception=perception)
     return run / "policy.pt"

@@ -195,5 +195,59 @@ def finish(run: Run, result) -> None:
         print(f"wrote {path}")
 
 
-__all__ = ["DEFAULT_THREADS", "Run", "build_parser", "errors_as_exit", "finish", "open_run",
-           "parse_overrides"]
+
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+
+def load_recipe(world: str):
+    """The module of ``recipes/<world>.py`` (tests and benchmarks run recipes in-process).
+
+    Raises:
+        FileNotFoundError: the recipes are not here: they live in the project's checkout, not in
+            an installed package.
+    """
+    import importlib.util
+
+    path = RECIPES / f"{world}.py"
+    if not path.is_file():
+        raise FileNotFoundError(f"recipe {path} not found: the recipes and benchmarks are in the project's "
+                                f"checkout (git clone it and pip install -e .), not in the installed package")
+    spec = importlib.util.spec_from_file_location(f"torchrl_explore_recipes.{world}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perception=None, resume: bool = False,
+               iterations: int | None = None, scale: Scale | None = None, logger: str | None = None,
+               on_iteration=None, threads: int = 1, progress: bool = False, recipe: str = "straight_corridor"):
+    """Train through a recipe's command line, in this process (what tests and benchmarks call):
+    ``config`` is given as ``--set`` overrides of the paper preset and ``world`` as ``--world``;
+    ``resume`` continues ``out`` (``config`` and ``world`` unused). Returns the TrainResult."""
+    argv = ["--no-plots", "--threads", str(threads)] + ([] if progress else ["--no-progress"])
+    if resume:
+        argv += ["--resume", str(out)]
+    else:
+        worlds = world if isinstance(world, (list, tuple)) else [world]
+        argv += ["--out", str(out), "--seed", str(seed), "--world", *map(str, worlds), "--preset", "paper"]
+        paper = PRESETS["paper"]
+        for name in config.__dataclass_fields__:
+            value = getattr(config, name)
+            if value != getattr(paper, name):
+                argv += ["--set", f"{name}={json.dumps(list(value) if isinstance(value, tuple) else value)}"]
+        if perception is not None:
+            argv += ["--perception", str(perception)]
+    if iterations is not None:
+        argv += ["--iterations", str(iterations)]
+    if scale is not None:
+        argv += ["--workers", str(scale.workers), "--envs-per-worker", str(scale.envs_per_worker)]
+        if scale.ray is not None:
+            argv += ["--ray", scale.ray]
+    if logger is not None:
+        argv += ["--logger", logger]
+    return load_recipe(recipe).main(argv, on_iteration=on_iteration)
+
+
+__all__ = ["DEFAULT_THREADS", "RECIPES", "Run", "build_parser", "errors_as_exit", "finish", "load_recipe",
+           "open_run", "parse_overrides", "run_recipe"]
