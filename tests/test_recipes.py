@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_explore.control.config import preset
+from torchrl_explore.envs import EnvConfig
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -46,4 +49,16 @@ def test_recipe_rejects_unknown_options(tmp_path):
     assert result.returncode == 2 and "unrecognized arguments: --iteratoins" in result.stderr
     result = _run(RECIPES / "straight_corridor.py", "--set", "learning_rate=1", "--out", tmp_path / "x")
     assert result.returncode == 2 and "unknown DQN option 'learning_rate'" in result.stderr
+    result = _run(RECIPES / "straight_corridor.py", "--set", 'env={"bogus": 1}', "--out", tmp_path / "x")
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "straight_corridor.py: error: DQNConfig.env: unknown env option(s) ['bogus']; known: "
+        + str(sorted(f.name for f in dataclasses.fields(EnvConfig)))]
+    result = _run(RECIPES / "straight_corridor.py", "--set", 'env={"start": "nowhere"}', "--out", tmp_path / "x")
+    assert result.returncode == 2 and "EnvConfig.start must be one of" in result.stderr
     assert not (tmp_path / "x").exists()  # nothing written for a bad command line
+
+
+def test_a_bad_env_option_is_refused_by_the_config_itself():
+    with pytest.raises(ValueError, match=r"unknown env option\(s\) \['bogus'\]"):
+        preset("tuned", env={"bogus": 1})
