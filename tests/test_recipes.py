@@ -51,7 +51,8 @@ def test_recipe_rejects_unknown_options(tmp_path):
     assert result.returncode == 2 and "unknown DQN option 'learning_rate'" in result.stderr
     result = _run(RECIPES / "straight_corridor.py", "--set", 'env={"bogus": 1}', "--out", tmp_path / "x")
     assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [
+    lines = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]  # pybullet's
+    assert lines == [
         "straight_corridor.py: error: DQNConfig.env: unknown env option(s) ['bogus']; known: "
         + str(sorted(f.name for f in dataclasses.fields(EnvConfig)))]
     result = _run(RECIPES / "straight_corridor.py", "--set", 'env={"start": "nowhere"}', "--out", tmp_path / "x")
