@@ -1,4 +1,5 @@
-"""The ROS 2 messages of a teleop dataset: topic names, schemas, and numpy <-> message conversions.
+"""The ROS 2 messages of a teleop dataset (and of a policy's drive output): topic names, schemas, and
+numpy <-> message conversions.
 
 Recordings hold the topics of DESIGN.md ("Datasets (MCAP)"). The schemas below are the standard
 ROS 2 (Humble) message definitions in the ``ros2msg`` form that ``ros2 bag record`` stores in MCAP
@@ -22,6 +23,8 @@ IMAGE = "sensor_msgs/msg/Image"
 TWIST = "geometry_msgs/msg/Twist"
 UINT8 = "std_msgs/msg/UInt8"
 ODOMETRY = "nav_msgs/msg/Odometry"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+FLOAT32_MULTI_ARRAY = "std_msgs/msg/Float32MultiArray"
 
 #: Depth encodings understood on reading: OpenNI raw millimetres (0 = no reading, REP 118) and
 #: metres as float (NaN = no reading). Recordings are always written as 16UC1.
@@ -49,6 +52,16 @@ SCHEMAS: dict[str, str] = {
         ("std_msgs/Header", _HEADER), ("builtin_interfaces/Time", _TIME),
     ),
     TWIST: _msgdef(_TWIST, ("geometry_msgs/Vector3", _VECTOR3)),
+    TWIST_STAMPED: _msgdef(
+        "std_msgs/Header header\ngeometry_msgs/Twist twist\n",
+        ("std_msgs/Header", _HEADER), ("builtin_interfaces/Time", _TIME),
+        ("geometry_msgs/Twist", _TWIST), ("geometry_msgs/Vector3", _VECTOR3),
+    ),
+    FLOAT32_MULTI_ARRAY: _msgdef(
+        "std_msgs/MultiArrayLayout layout\nfloat32[] data\n",
+        ("std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension[] dim\nuint32 data_offset\n"),
+        ("std_msgs/MultiArrayDimension", "string label\nuint32 size\nuint32 stride\n"),
+    ),
     UINT8: "uint8 data\n",
     ODOMETRY: _msgdef(
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
@@ -82,8 +95,14 @@ class Topics:
         return {self.depth: IMAGE, self.cmd_vel: TWIST, self.command: UINT8, self.odom: ODOMETRY}
 
 
-def _stamp(stamp_ns: int) -> dict:
+def stamp_message(stamp_ns: int) -> dict:
+    """A ``builtin_interfaces/msg/Time`` of a time in nanoseconds."""
     return {"sec": stamp_ns // 1_000_000_000, "nanosec": stamp_ns % 1_000_000_000}
+
+
+def stamp_ns_of(stamp) -> int:
+    """Nanoseconds of a decoded ``builtin_interfaces/msg/Time`` (attributes ``sec``, ``nanosec``)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def depth_to_mm(depth: np.ndarray) -> np.ndarray:
@@ -98,7 +117,7 @@ def image_message(depth: np.ndarray, stamp_ns: int) -> dict:
     mm = depth_to_mm(depth)
     h, w = mm.shape
     return {
-        "header": {"stamp": _stamp(stamp_ns), "frame_id": CAMERA_FRAME},
+        "header": {"stamp": stamp_message(stamp_ns), "frame_id": CAMERA_FRAME},
         "height": h, "width": w, "encoding": "16UC1", "is_bigendian": 0, "step": 2 * w,
         "data": mm.astype("<u2").tobytes(),  # bytes: mcap_ros2's fast path for uint8[]
     }
@@ -144,7 +163,7 @@ def odometry_message(pose, stamp_ns: int, linear: float, angular: float) -> dict
     x, y, yaw = (float(v) for v in pose)
     zero = [0.0] * 36
     return {
-        "header": {"stamp": _stamp(stamp_ns), "frame_id": "odom"},
+        "header": {"stamp": stamp_message(stamp_ns), "frame_id": "odom"},
         "child_frame_id": "base_footprint",
         "pose": {"pose": {"position": {"x": x, "y": y, "z": 0.0},
                           "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}},
@@ -161,7 +180,7 @@ def pose_from_odometry(msg) -> tuple[float, float, float]:
 
 
 __all__ = [
-    "CAMERA_FRAME", "DEPTH_ENCODINGS", "IMAGE", "LABEL_NAMES", "ODOMETRY", "SCHEMAS", "TWIST", "Topics", "UINT8",
-    "depth_from_image", "depth_to_mm", "image_message", "odometry_message", "pose_from_odometry",
-    "twist_message",
+    "CAMERA_FRAME", "DEPTH_ENCODINGS", "FLOAT32_MULTI_ARRAY", "IMAGE", "LABEL_NAMES", "ODOMETRY", "SCHEMAS", "TWIST",
+    "TWIST_STAMPED", "Topics", "UINT8", "depth_from_image", "depth_to_mm", "image_message", "odometry_message",
+    "pose_from_odometry", "stamp_message", "stamp_ns_of", "twist_message",
 ]
