@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -17,10 +18,11 @@ from mcap_ros2.writer import Writer
 from rosbags.typesys import Stores, get_typestore
 
 from torchrl_explore.datasets import (
-    DatasetError, ImportConfig, TeleopDataset, Topics, TruncatedRecordingWarning, dataset_info,
+    DatasetError, ImportConfig, Recorder, TeleopDataset, Topics, TruncatedRecordingWarning, dataset_info,
     format_dataset_info, import_bag, read_recording,
 )
 from torchrl_explore.datasets.bag_import import reduce_depth
+from torchrl_explore.datasets.bag_folder import bag_storage_files
 from torchrl_explore.envs import CorridorEnv
 from torchrl_explore.teleop import run_teleop
 
@@ -131,6 +133,34 @@ def test_a_file_cut_in_half_reads_its_prefix_and_one_cut_before_any_frame_is_an_
         read_recording(stub)
 
 
+def test_a_recording_cut_at_any_byte_reads_as_its_prefix_or_says_it_is_too_short(tmp_path):
+    """Cuts of a small recording (every byte of its head and its last 400 bytes: the summary, footer and
+    closing magic; every 7th byte between): a prefix of its frames, or, before the first complete chunk, an
+    error that says so; never "corrupt" (a cut ending inside a fixed-size field included)."""
+    whole, cut = tmp_path / "whole.mcap", tmp_path / "cut.mcap"
+    with Recorder(whole, {"labeller": {"kind": "test"}}, chunk_size=1) as rec:  # a chunk per message
+        for k in range(3):
+            rec.write(k * SECOND // 2, np.full((120, 160), 1.0 + k, np.float32), label=k, linear=0.25,
+                      angular=0.0, pose=(k, 0.0, 0.0))
+        rec.end_episode("test", "recording_end")
+    data, full = whole.read_bytes(), read_recording(whole)
+    prefixes = set()
+    for n in sorted({*range(100), *range(100, len(data) - 400, 7), *range(len(data) - 400, len(data))}):
+        cut.write_bytes(data[:n])
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", TruncatedRecordingWarning)
+                rec = read_recording(cut)
+        except DatasetError as exc:
+            assert re.search(r"cut\.mcap: (not an MCAP file \(too short for its header\)|no complete frame)",
+                             str(exc)), f"cut at byte {n} of {len(data)}: {exc}"
+            continue
+        k = len(rec.labels)
+        assert np.array_equal(rec.frames, full.frames[:k]) and rec.labels.tolist() == full.labels[:k].tolist(), n
+        prefixes.add(k)
+    assert prefixes == {1, 2, 3}  # the last byte's cut included: all 3 frames (only the closing magic is lost)
+
+
 @pytest.mark.parametrize("content, message", [
     (b"", "not an MCAP file"),
     (b"this is not a bag\n" * 20, "not an MCAP file"),
@@ -210,13 +240,13 @@ def test_a_topic_with_the_wrong_type_is_an_error(tmp_path):
 
 # -- foreign bag import --------------------------------------------------------------------------
 
-def write_robot_bag(path, encoding="16UC1"):
-    """10 Hz 640x480 depth and 20 Hz /cmd_vel from t = 0.25 s, with a pause and a stop.
+def robot_bag_events(encoding="16UC1"):
+    """10 Hz 640x480 depth and 20 Hz /cmd_vel from t = 0.25 s, with a pause and a stop, in log-time order:
+    ``(t_ns, "twist", (linear, angular))`` and ``(t_ns, "image", pixels)``.
 
     Frame k is at 0.1 k s. Commands: left (0.25-1.0 s), forward inside the dead band (1.0-1.5 s),
     right (1.5-2.0 s), silence (2.0-3.0 s), stopped (3.0-3.5 s), forward (3.5-4.0 s).
     """
-    bag = ForeignBag(path)
     plan = [(0.25, 1.0, 0.2, 0.5), (1.0, 1.5, 0.2, 0.05), (1.5, 2.0, 0.2, -0.5), (3.0, 3.5, 0.0, 0.0),
             (3.5, 4.0, 0.2, 0.0)]
     events = []
@@ -227,12 +257,66 @@ def write_robot_bag(path, encoding="16UC1"):
         mm = real_robot_frame(k)
         pixels = mm if encoding == "16UC1" else np.where(mm == 0, np.nan, mm / 1000.0)
         events.append((k * SECOND // 10, "image", pixels))
-    for t, kind, value in sorted(events, key=lambda e: (e[0], e[1] == "image")):  # a command before a frame
+    return sorted(events, key=lambda e: (e[0], e[1] == "image"))  # a command before a frame
+
+
+def write_robot_bag(path, encoding="16UC1"):
+    """The events of :func:`robot_bag_events` in one ``.mcap`` file."""
+    bag = ForeignBag(path)
+    for t, kind, value in robot_bag_events(encoding):
         if kind == "twist":
             bag.twist(t, *value)
         else:
             bag.image(t, value, encoding)
     bag.close()
+
+
+def write_rosbag2_folder(folder, events, storage_files=1):
+    """``events`` as ``ros2 bag record`` leaves them: a folder of ``metadata.yaml`` and MCAP storage files
+    named ``<folder>_<i>.mcap``, written by rosbags' rosbag2 writer and split in log time into
+    ``storage_files`` files (rosbags writes one file per bag: each part is its own bag, then the files
+    are moved into the first folder and listed in its metadata.yaml in order, as rosbag2 does on a split)."""
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Rosbag2Writer
+    from ruamel.yaml import YAML
+
+    image_t, twist_t = TYPESTORE.types["sensor_msgs/msg/Image"], TYPESTORE.types["geometry_msgs/msg/Twist"]
+    vector, header = TYPESTORE.types["geometry_msgs/msg/Vector3"], TYPESTORE.types["std_msgs/msg/Header"]
+    stamp_t = TYPESTORE.types["builtin_interfaces/msg/Time"]
+    parts = np.array_split(np.arange(len(events)), storage_files)
+    yaml, names, entries = YAML(typ="safe"), [], []
+    for i, part in enumerate(parts):
+        bag = folder if i == 0 else folder.with_name(f"{folder.name}.part{i}")
+        with Rosbag2Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+            image_c = writer.add_connection("/camera/depth/image_raw", "sensor_msgs/msg/Image", typestore=TYPESTORE)
+            twist_c = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=TYPESTORE)
+            for k in part:
+                t, kind, value = events[k]
+                if kind == "twist":
+                    msg, conn = twist_t(linear=vector(x=value[0], y=0.0, z=0.0),
+                                        angular=vector(x=0.0, y=0.0, z=value[1])), twist_c
+                else:
+                    data = np.frombuffer(value.astype("<u2").tobytes(), np.uint8)
+                    msg = image_t(header=header(stamp=stamp_t(sec=t // SECOND, nanosec=t % SECOND), frame_id="camera"),
+                                  height=value.shape[0], width=value.shape[1], encoding="16UC1", is_bigendian=0,
+                                  step=2 * value.shape[1], data=data)
+                    conn = image_c
+                writer.write(conn, t, TYPESTORE.serialize_cdr(msg, conn.msgtype))
+        (storage,) = bag.glob("*.mcap")
+        names.append(f"{folder.name}_{i}.mcap")
+        storage.rename(folder / names[-1])
+        entries.append(dict(yaml.load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+                            ["files"][0], path=names[-1]))
+        if i:
+            for leftover in bag.iterdir():
+                leftover.unlink()
+            bag.rmdir()
+    meta = yaml.load((folder / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["relative_file_paths"], info["files"] = names, entries
+    with open(folder / "metadata.yaml", "w") as f:
+        yaml.dump(meta, f)
+    return [folder / name for name in names]
 
 
 def expected_labels():
@@ -301,6 +385,45 @@ def test_import_prefers_teleop_command_and_honours_topic_options(tmp_path):
     rec = read_recording(out)
     assert rec.labels.tolist() == [0, 1, 2, 0, 1, 2] and rec.frames.shape == (6, 120, 160)
     assert rec.metadata["import"]["topics"]["depth"] == "/kinect/depth"
+
+
+def test_a_ros2_bag_folder_imports_all_its_storage_files_in_the_order_of_its_metadata(tmp_path):
+    single, folder = tmp_path / "robot.mcap", tmp_path / "robot_bag"
+    write_robot_bag(single)
+    # 12 files: robot_bag_10.mcap sorts before robot_bag_2.mcap by name, so only metadata.yaml's order is right.
+    files = write_rosbag2_folder(folder, robot_bag_events(), storage_files=12)
+    assert bag_storage_files(folder) == files and bag_storage_files(single) == [single]
+    expected = import_bag(single, tmp_path / "from_file.mcap", progress=False)
+    summary = import_bag(folder, tmp_path / "from_folder.mcap", progress=False)
+    assert summary["frames_in"] == 40 and summary["dropped"] == expected["dropped"]
+    a, b = read_recording(tmp_path / "from_file.mcap"), read_recording(tmp_path / "from_folder.mcap")
+    assert b.labels.tolist() == a.labels.tolist() and b.stamps.tolist() == a.stamps.tolist()
+    assert np.array_equal(a.frames, b.frames, equal_nan=True)
+    assert b.metadata["source"]["bag"] == str(folder)
+
+
+def test_a_bag_folder_that_cannot_be_read_is_one_error_naming_it(tmp_path):
+    folder = tmp_path / "robot_bag"
+    files = write_rosbag2_folder(folder, robot_bag_events()[:30], storage_files=2)
+    meta = folder / "metadata.yaml"
+    text = meta.read_text()
+    files[1].unlink()
+    with pytest.raises(DatasetError, match=r"robot_bag/metadata\.yaml: storage file robot_bag_1\.mcap .*missing"):
+        import_bag(folder, tmp_path / "out.mcap", progress=False)
+    meta.write_text(text.replace("storage_identifier: mcap", "storage_identifier: sqlite3"))
+    with pytest.raises(DatasetError, match=r"metadata\.yaml: storage_identifier 'sqlite3'.*only MCAP"):
+        import_bag(folder, tmp_path / "out.mcap", progress=False)
+    meta.write_text(text.replace("compression_mode: ''", "compression_mode: file")
+                    .replace("compression_format: ''", "compression_format: zstd"))
+    with pytest.raises(DatasetError, match=r"metadata\.yaml: compression_mode 'file'.*ros2 bag convert"):
+        import_bag(folder, tmp_path / "out.mcap", progress=False)
+    meta.write_text("rosbag2_bagfile_information: [")
+    with pytest.raises(DatasetError, match=r"metadata\.yaml: not YAML"):
+        import_bag(folder, tmp_path / "out.mcap", progress=False)
+    meta.unlink()
+    with pytest.raises(DatasetError, match=r"robot_bag: a folder without metadata\.yaml .*ros2 bag reindex"):
+        import_bag(folder, tmp_path / "out.mcap", progress=False)
+    assert not (tmp_path / "out.mcap").exists()
 
 
 def test_a_failed_import_leaves_no_output(tmp_path):

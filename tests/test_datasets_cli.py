@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from test_datasets import write_robot_bag
+from test_datasets import robot_bag_events, write_robot_bag, write_rosbag2_folder
 
 from torchrl_explore.cli import main
 from torchrl_explore.datasets import read_recording
@@ -38,6 +38,12 @@ def test_dataset_import_with_topic_options_and_a_bad_file(tmp_path, capsys):
     assert meta["dead_band"] == 0.03 and meta["max_age"] == 1.0
     assert main(["dataset", "import", str(bag), "--out", str(out), "--depth-topic", "/nope"]) == 2
     assert "no /nope topic" in capsys.readouterr().err
+    folder = tmp_path / "robot_bag"
+    write_rosbag2_folder(folder, robot_bag_events(), storage_files=2)
+    assert main(["dataset", "import", str(folder), "--out", str(out)]) == 0
+    assert read_recording(out).metadata["source"]["bag"] == str(folder)
+    assert main(["dataset", "import", str(tmp_path / "nothere"), "--out", str(out)]) == 2
+    assert "nothere: no such file" in capsys.readouterr().err
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"x" * 100)
     assert main(["dataset", "info", str(garbage)]) == 2

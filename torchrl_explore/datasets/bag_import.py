@@ -1,4 +1,5 @@
-"""Import of a real robot's ROS 2 bag (MCAP storage) into a teleop dataset.
+"""Import of a real robot's ROS 2 bag (MCAP storage: a ``ros2 bag record`` folder or one ``.mcap`` file)
+into a teleop dataset.
 
 The bag needs a depth image topic and either labels (``/teleop/command``, UInt8) or velocity
 commands (``/cmd_vel``, Twist). Each depth frame is
@@ -111,10 +112,11 @@ class _Timeline:
 
 def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportConfig = ImportConfig(),
                progress: bool = True) -> dict:
-    """Convert a ROS 2 bag (a ``.mcap`` file) into a labelled teleop dataset at ``out``.
+    """Convert a ROS 2 bag into a labelled teleop dataset at ``out``.
 
     Args:
-        bag: the bag's ``.mcap`` file.
+        bag: a ``ros2 bag record`` folder (``metadata.yaml`` and its ``.mcap`` storage files, read in
+            the order it lists them as one recording) or one ``.mcap`` file.
         out: the ``.mcap`` dataset to write.
         config: topics, labelling and resizing settings.
         progress: show a tqdm bar over the frames.
@@ -124,7 +126,8 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
         ``label_source`` (the topic the labels came from), ``labels`` (name -> count).
 
     Raises:
-        DatasetError: the bag is not MCAP or is corrupt, lacks the depth topic or any command
+        DatasetError: the bag is not MCAP or is corrupt, is a folder that is not a readable bag (see
+            :func:`~.bag_folder.bag_storage_files`), lacks the depth topic or any command
             topic, has a topic of the wrong type, a depth encoding other than 16UC1 / 32FC1,
             frames smaller than the output, or no frame with a fresh command. ``out`` is then
             left as it was.

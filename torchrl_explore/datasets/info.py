@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag_folder import bag_storage_files
 from .messages import LABEL_NAMES, Topics
 from .reader import RecordingReader
 
@@ -50,7 +51,7 @@ def _file_info(path: Path, topics: Topics) -> dict:
         episodes.add(sample.episode)
     meta = reader.metadata
     return {
-        "path": str(path), "bytes": path.stat().st_size, "complete": reader.complete,
+        "path": str(path), "bytes": sum(f.stat().st_size for f in bag_storage_files(path)), "complete": reader.complete,
         "frames": sum(labels.values()), "duration_s": round((last - first) / 1e9, 3),
         "labels": {name: labels[name] for name in LABEL_NAMES}, "episodes": len(episodes),
         "ends": dict(Counter(r["end"] for r in reader.episode_records)),

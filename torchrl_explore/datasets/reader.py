@@ -17,7 +17,7 @@ import warnings
 from bisect import bisect_right
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
+from .bag_folder import bag_storage_files
 from .errors import DatasetError, TruncatedRecordingWarning
 from .messages import IMAGE, LABEL_NAMES, ODOMETRY, UINT8, Topics, depth_from_image, pose_from_odometry
 from .recorder import EPISODE_METADATA_NAME, FORMAT_VERSION, METADATA_NAME
@@ -39,62 +40,107 @@ RECORD_SIZE_LIMIT = 1 << 30
 _CORRUPTION = (McapError, ValueError, struct.error, zstandard.ZstdError)
 
 
-class McapScan:
-    """Iterates the messages of an MCAP file in file order, keeping what else it passes.
+class _WholeReads:
+    """A file whose reads return all the bytes asked for, or raise :class:`EndOfFile`.
 
+    ``mcap``'s reader only notices the end of a file when a read returns nothing; a file cut inside a
+    record returns fewer bytes than asked and then fails to parse (a ``struct.error``, a short chunk)
+    as if it were corrupt. A cut file is a truncated one, so a short read is the end of the file.
+    """
+
+    def __init__(self, f):
+        self._f = f
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if 0 <= n != len(data):
+            raise EndOfFile()
+        return data
+
+
+class McapScan:
+    """Iterates the messages of an MCAP file or ROS 2 bag folder in file order, keeping what else it passes.
+
+    A bag folder's storage files (:func:`~.bag_folder.bag_storage_files`) are read in turn as one
+    stream; their channel and schema ids are renumbered so that they stay unique across the files.
     While (and after) iterating: ``channels`` (id -> Channel), ``schemas`` (id -> Schema),
     ``metadata`` (list of ``(name, dict)`` in file order), ``counts`` (topic -> messages seen),
-    ``complete`` (the footer was reached).
+    ``complete`` (every file's footer was reached), ``truncated`` (the files whose footer was not).
 
     Args:
-        path: the ``.mcap`` file.
+        path: the ``.mcap`` file, or a ``ros2 bag record`` folder of them.
+
+    Raises:
+        DatasetError: there is no such file, or the folder is not a readable bag (see
+            :func:`~.bag_folder.bag_storage_files`).
     """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        if not self.path.is_file():
+        if not self.path.exists():
             raise DatasetError(f"{self.path}: no such file")
+        self.files = bag_storage_files(self.path)
         self.channels: dict[int, Channel] = {}
         self.schemas: dict[int, Schema] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.counts: Counter[str] = Counter()
-        self.complete = False
+        self.truncated: list[Path] = []
+        self._scanned = False
         self._decoders = DecoderFactory()
         self._decoder_of: dict[int, Any] = {}
 
+    @property
+    def complete(self) -> bool:
+        """Whether every file's footer was reached (so far: False until the scan ends)."""
+        return self._scanned and not self.truncated
+
     def __iter__(self) -> Iterator[tuple[Channel, Message]]:
-        header_seen = False
-        with open(self.path, "rb") as f:
-            records = StreamReader(f, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records
+        self._scanned = False
+        self.truncated = []
+        for path in self.files:
+            yield from self._scan_file(path)
+        self._scanned = True
+
+    def _scan_file(self, path: Path) -> Iterator[tuple[Channel, Message]]:
+        header_seen = footer_seen = False
+        one_file = len(self.files) == 1
+        schema_id: dict[int, int] = {0: 0}  # this file's ids -> the scan's; 0 is "no schema"
+        channel_of: dict[int, Channel] = {}
+        with open(path, "rb") as f:
+            records = StreamReader(_WholeReads(f), validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT).records
             try:
                 for record in records:
                     if isinstance(record, Header):
                         header_seen = True
                     elif isinstance(record, Schema):
-                        self.schemas[record.id] = record
+                        schema_id[record.id] = record.id if one_file else len(self.schemas) + 1
+                        self.schemas[schema_id[record.id]] = replace(record, id=schema_id[record.id])
                     elif isinstance(record, Channel):
-                        self.channels[record.id] = record
+                        new_id = record.id if one_file else len(self.channels) + 1
+                        channel_of[record.id] = replace(record, id=new_id,
+                                                        schema_id=schema_id.get(record.schema_id, -1))
+                        self.channels[new_id] = channel_of[record.id]
                     elif isinstance(record, Metadata):
                         self.metadata.append((record.name, dict(record.metadata)))
                     elif isinstance(record, Footer):
-                        self.complete = True
+                        footer_seen = True
                     elif isinstance(record, Message):
-                        channel = self.channels.get(record.channel_id)
+                        channel = channel_of.get(record.channel_id)
                         if channel is None:
-                            raise DatasetError(f"{self.path}: corrupt MCAP: message on unknown channel "
+                            raise DatasetError(f"{path}: corrupt MCAP: message on unknown channel "
                                                f"{record.channel_id} near byte {f.tell()}")
                         self.counts[channel.topic] += 1
                         yield channel, record
             except EndOfFile:
                 if not header_seen:
-                    raise DatasetError(f"{self.path}: not an MCAP file (too short for its header)") from None
-                return  # ends mid-record: a killed recorder; the caller warns
+                    raise DatasetError(f"{path}: not an MCAP file (too short for its header)") from None
+                if not footer_seen:  # ends mid-record: a killed recorder; the caller warns
+                    self.truncated.append(path)
             except InvalidMagic as exc:
-                if self.complete:
-                    return  # only the closing magic after the footer is damaged: nothing is lost
-                raise DatasetError(f"{self.path}: not an MCAP file ({exc})") from None
+                if not footer_seen:  # else only the closing magic after the footer is damaged: nothing is lost
+                    raise DatasetError(f"{path}: not an MCAP file ({exc})") from None
             except _CORRUPTION as exc:
-                raise DatasetError(f"{self.path}: corrupt MCAP data near byte {f.tell()}: {exc}") from None
+                raise DatasetError(f"{path}: corrupt MCAP data near byte {f.tell()}: {exc}") from None
 
     def decode(self, channel: Channel, message: Message):
         """Decode a message of ``channel`` (CDR with a ros2msg schema) to an object with attributes."""
@@ -119,7 +165,8 @@ class McapScan:
     def warn_if_truncated(self, detail: str) -> None:
         """Warn (:class:`TruncatedRecordingWarning`) when the scan ended without reaching the footer."""
         if not self.complete:
-            warnings.warn(f"{self.path}: no footer (the recorder was killed or the file is truncated); {detail}",
+            where = self.path if self.files == [self.path] else ", ".join(map(str, self.truncated))
+            warnings.warn(f"{where}: no footer (the recorder was killed or the file is truncated); {detail}",
                           TruncatedRecordingWarning, stacklevel=3)
 
     def typed(self, expected: dict[str, str]) -> Iterator[tuple[Channel, Message]]:
