@@ -109,7 +109,8 @@ def test_complex_world_expert_avoids_obstacles():
     assert info["laps"] >= 1
 
 
-def test_cannot_keep_turning():
+def test_cannot_keep_turning_in_the_1_8_m_corridors():
+    """Only there: in the 2.4 m obstacle world a constant turn can circle for ever (test_goals.py)."""
     for world in ("straight_corridor", "circular_corridor"):
         env = CorridorEnv(world)
         env.reset(seed=0)

@@ -16,8 +16,9 @@ from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
 
-def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5):
-    return {"score": score, "steps": steps, "cause": cause, "distance": 0.0, "laps": laps, "route_fraction": fraction}
+def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5, progress=1.0, loop=True):
+    return {"score": score, "steps": steps, "cause": cause, "distance": 1.0, "laps": laps, "route_fraction": fraction,
+            "progress": progress, "loop": loop}
 
 
 def test_policy_group_drops_the_seed_suffix():
@@ -33,21 +34,25 @@ def test_summary_is_mean_and_std_over_seeds_of_each_seeds_mean():
          "episodes": [_episode(10, 10), _episode(0, 4, "min_depth")]},           # seed mean score 5
         {"group": "g", "world": "ring", "loop": True, "max_steps": 10,
          "episodes": [_episode(15, 10, laps=1), _episode(15, 10, laps=1)]},       # seed mean score 15
+        {"group": "g", "world": "ring", "loop": True, "max_steps": 10,             # survived, but circled
+         "episodes": [_episode(10, 10, progress=0.2), _episode(10, 10, progress=-0.4)]},
         {"group": "h", "world": "dead_end", "loop": False, "max_steps": 10,
-         "episodes": [_episode(-20, 30, "min_depth", fraction=0.95), _episode(-45, 5, "min_depth", fraction=0.1)]},
+         "episodes": [_episode(-20, 30, "min_depth", fraction=0.95, loop=False),
+                      _episode(-45, 5, "min_depth", fraction=0.1, loop=False)]},
     ]
     rows = {(r["group"], r["world"]): r for r in summarise(reports)}
     ring = rows["g", "ring"]
-    assert ring["seeds"] == 2
-    assert ring["score"] == pytest.approx((10.0, 5.0))
-    assert ring["steps"] == pytest.approx((8.5, 1.5))
-    assert ring["laps"] == pytest.approx((0.5, 0.5))
-    assert ring["goal"] == (3, 4) and ring["goal_name"] == "survived"
+    assert ring["seeds"] == 3
+    assert ring["score"] == pytest.approx((10.0, (50 / 3) ** 0.5))
+    assert ring["steps"] == pytest.approx((9.0, 2 ** 0.5))
+    assert ring["laps"] == pytest.approx((1 / 3, (2 / 9) ** 0.5))
+    assert ring["goal"] == (3, 6) and ring["goal_name"] == "survived" and ring["circling"] == 2
     dead_end = rows["h", "dead_end"]
     assert dead_end["goal"] == (1, 2) and dead_end["goal_name"] == "reached end"
     table = markdown_table(summarise(reports))
-    assert "| g | ring | 2 | 10 ± 5 | 8 ± 2 | 0.5 ± 0.5 | 3/4 survived 10 steps | 1 min_depth |" in table
-    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 1 min_depth |" in table
+    assert ("| g | ring | 3 | 10 ± 4 | 9 ± 1 | 0.3 ± 0.5 | 3/6 survived 10 steps, no circling | 2 "
+            "| 2 circling, 1 min_depth |") in table
+    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 0 | 1 min_depth |" in table
 
 
 @pytest.fixture(scope="module")

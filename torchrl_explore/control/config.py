@@ -121,7 +121,8 @@ PRESETS: dict[str, DQNConfig] = {
         eps_end=0.05,
         learning_starts=500,
         grad_clip=10.0,
-        env={"start": "route", "reward": "progress"},
+        # Circling on the spot survives in a 2.4 m corridor: end it after 20 steps without progress.
+        env={"start": "route", "reward": "progress", "no_progress_steps": 20},
     ),
 }
 

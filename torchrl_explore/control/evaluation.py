@@ -44,6 +44,19 @@ class GreedyPolicy:
             return int(self.actor(td)["action"])
 
 
+REACHED_END = 0.9
+"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
+robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
+MIN_PROGRESS_RATIO = 0.5
+"""A loop episode that survives the time limit meets the goal only if its route progress is at
+least this share of the distance it drove; below it, the robot was circling (a policy that always
+turns left survives 1,000 steps on a 0.42 m circle in a 2.4 m corridor with a progress near 0)."""
+GOAL = "goal"
+"""The :func:`outcome` of an episode that met its world's goal."""
+CIRCLING = "circling"
+"""The :func:`outcome` of an episode that ran to the time limit with too little route progress."""
+
+
 @dataclass
 class Episode:
     """One test episode: the paper's score is the sum of rewards."""
@@ -55,13 +68,56 @@ class Episode:
     laps: int
     route_fraction: float = 0.0
     """Progress along the route over its length: >= 1 a full lap (loops), or the end reached."""
+    progress: float = 0.0
+    """Route progress, metres (signed: negative is against the route's direction)."""
+    loop: bool = True
+    """Whether the episode's world is a loop (its goal: survive and progress) or an open route
+    (its goal: reach the end)."""
     trajectory: list = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
-        """The JSON form used by ``evaluate --json`` (no trajectory)."""
+        """The JSON form used by ``evaluate --json`` (no trajectory), with the :func:`outcome`."""
         d = asdict(self)
         d.pop("trajectory")
+        d["outcome"] = outcome(self)
         return d
+
+    @classmethod
+    def from_summary(cls, d: dict) -> "Episode":
+        """An episode back from its :meth:`summary` (the derived ``outcome`` is dropped)."""
+        return cls(**{k: v for k, v in d.items() if k != "outcome"})
+
+
+def outcome(episode: Episode) -> str:
+    """:data:`GOAL` if the episode met its world's goal, else how it missed it.
+
+    Loops: the goal is surviving the time limit with a route progress (either way round) of at
+    least :data:`MIN_PROGRESS_RATIO` times the distance driven; an open route: reaching
+    :data:`REACHED_END` of it. A miss is named by the episode's end cause (``min_depth``,
+    ``wall_contact``, ``stuck``, ``no_progress``, ...), or ``circling`` for an episode that ran
+    to the time limit without that progress.
+    """
+    if not episode.loop and episode.route_fraction >= REACHED_END:
+        return GOAL
+    if episode.cause != "time_limit":
+        return episode.cause
+    if abs(episode.progress) < MIN_PROGRESS_RATIO * episode.distance:
+        return CIRCLING
+    return GOAL if episode.loop else "time_limit"  # an open route wandered without reaching the end
+
+
+def goal_met(episode: Episode) -> bool:
+    """Whether the episode met its world's goal (see :func:`outcome`)."""
+    return outcome(episode) == GOAL
+
+
+def rank_episodes(episodes: list[Episode]) -> tuple[int, float]:
+    """How good a set of test episodes is, for choosing the best weights: (goals met, mean score).
+
+    Compared as a tuple, goals first: weights whose episodes circle to the time limit score as
+    many points as weights that drive round, but meet no goal, so they rank below any that do.
+    """
+    return sum(goal_met(e) for e in episodes), sum(e.score for e in episodes) / len(episodes)
 
 
 def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None) -> Episode:
@@ -76,7 +132,8 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
             break
     cause = info["cause"] or "time_limit"  # cut off by max_steps: it survived
     return Episode(score, step, cause, float(info["distance"]), int(info["laps"]),
-                   float(info["progress"]) / env.route.length, trajectory)
+                   route_fraction=float(info["progress"]) / env.route.length, progress=float(info["progress"]),
+                   loop=env.world.loop, trajectory=trajectory)
 
 
 def _xy(info: dict) -> tuple[float, float]:

@@ -17,12 +17,8 @@ from pathlib import Path
 
 from ..envs.corridor_env import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
-from .evaluation import evaluate_policy
+from .evaluation import CIRCLING, GOAL, Episode, evaluate_policy, outcome
 from .run_folder import RunFolderError, read_policy_payload
-
-REACHED_END = 0.9
-"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
-robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
 
 
 def policy_group(path: str | os.PathLike) -> str:
@@ -76,8 +72,10 @@ def _draw_episodes(report: dict, world, path: Path) -> None:
 
 
 def summarise(reports: list[dict]) -> list[dict]:
-    """Rows (group, world): seeds, and mean ± std over seeds of score, steps, laps and the share of
-    episodes that survived (loops) or reached the end (open routes)."""
+    """Rows (group, world): seeds, and mean ± std over seeds of score, steps, laps, the share of
+    episodes that met the goal (:func:`~torchrl_explore.control.evaluation.outcome`: survived
+    without circling on loops, reached the end on open routes), how many circled, and how the
+    others ended."""
     rows: dict[tuple[str, str], list[dict]] = {}
     for report in reports:
         rows.setdefault((report["group"], report["world"]), []).append(report)
@@ -89,37 +87,39 @@ def summarise(reports: list[dict]) -> list[dict]:
             return mean, math.sqrt(sum((v - mean) ** 2 for v in values) / len(values))
 
         loop = seeds[0]["loop"]
-        episodes = [e for r in seeds for e in r["episodes"]]
-        goal = ((lambda e: e["cause"] == "time_limit") if loop else (lambda e: e["route_fraction"] >= REACHED_END))
+        outcomes = [outcome(Episode.from_summary(e)) for r in seeds for e in r["episodes"]]
         table.append({
             "group": group, "world": world, "seeds": len(seeds), "loop": loop,
             "max_steps": seeds[0]["max_steps"],
             "score": stat(lambda e: e["score"]), "steps": stat(lambda e: e["steps"]),
             "laps": stat(lambda e: e["laps"]),
-            "goal": (sum(goal(e) for e in episodes), len(episodes)),
+            "goal": (outcomes.count(GOAL), len(outcomes)),
+            "circling": outcomes.count(CIRCLING),
             "goal_name": "survived" if loop else "reached end",
-            "failures": _failures([e for e in episodes if not goal(e)]),
+            "failures": _failures([o for o in outcomes if o != GOAL]),
         })
     return table
 
 
-def _failures(episodes: list[dict]) -> str:
-    """How the episodes that missed the goal ended, most common first: "3 min_depth, 1 stuck"
-    (stuck: the robot stopped moving, e.g. spinning in place; time_limit on an open route: it
-    wandered without reaching the end)."""
-    causes = Counter(e["cause"] for e in episodes)
+def _failures(outcomes: list[str]) -> str:
+    """How the episodes that missed the goal ended, most common first: "3 min_depth, 1 circling"
+    (circling: survived the time limit with too little route progress; stuck: the robot stopped
+    moving; time_limit on an open route: it wandered without reaching the end)."""
+    causes = Counter(outcomes)
     return ", ".join(f"{n} {c}" for c, n in causes.most_common()) or "none"
 
 
 def markdown_table(rows: list[dict]) -> str:
     """The summary as a Markdown table (what the README's results section shows)."""
-    lines = ["| policy | world | seeds | score | steps | laps | goal | failures |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| policy | world | seeds | score | steps | laps | goal | circling | failures |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s, d=0: f"{s[0]:.{d}f} ± {s[1]:.{d}f}"  # noqa: E731
-        goal = f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}" + (f" {r['max_steps']} steps" if r["loop"] else "")
+        goal = f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}" + (f" {r['max_steps']} steps, no circling"
+                                                                    if r["loop"] else "")
         lines.append(f"| {r['group']} | {r['world']} | {r['seeds']} | {cell(r['score'])} | {cell(r['steps'])} "
-                     f"| {cell(r['laps'], 1)} | {goal} | {r['failures']} |")
+                     f"| {cell(r['laps'], 1)} | {goal} | {r['circling']} | {r['failures']} |")
     return "\n".join(lines)
 
 
-__all__ = ["REACHED_END", "evaluate_many", "markdown_table", "own_world", "policy_group", "summarise"]
+__all__ = ["evaluate_many", "markdown_table", "own_world", "policy_group", "summarise"]

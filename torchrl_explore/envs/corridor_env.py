@@ -37,7 +37,7 @@ class EnvConfig:
     step_reward: float = 1.0
     """Reward of every move that does not end the episode."""
     crash_reward: float = -50.0
-    """Reward of the move that ends the episode by a crash or by getting stuck."""
+    """Reward of the move that ends the episode by a crash, by getting stuck or by making no progress."""
     reward: str = "paper"
     """"paper": ``step_reward`` for every move (Table 2). "progress": ``step_reward`` times the
     step's progress along the route over a straight step's length (1 for a full step along the
@@ -49,6 +49,14 @@ class EnvConfig:
     """The robot is stuck when it moved less than ``stuck_distance`` over this many steps."""
     stuck_distance: float = 0.02
     """Metres; see ``stuck_steps``."""
+    no_progress_steps: int = 0
+    """End the episode (``crash_reward``, terminated, cause ``"no_progress"``) once this many steps
+    in a row have added no new ``no_progress_distance`` of route progress, either way round:
+    a robot circling in a corridor wide enough for it moves, so ``stuck`` never fires, but it
+    explores nothing. 0 = off (the paper's rules)."""
+    no_progress_distance: float = 0.25
+    """Metres of route progress beyond the furthest reached so far (two straight steps) that count
+    as new ground; see ``no_progress_steps``."""
     max_episode_steps: int = 1000
     """Episodes are truncated (not terminated: a time limit bootstraps) after this many steps."""
     start: str = "fixed"
@@ -68,6 +76,9 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
+        if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
+            raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
+                             f"{self.no_progress_steps} and {self.no_progress_distance}")
 
 
 class CorridorEnv(gym.Env):
@@ -92,7 +103,7 @@ class CorridorEnv(gym.Env):
 
     ## Rewards
     +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
-    (paper, Table 2). ``reward="progress"`` pays the step's progress along the route instead
+    (paper, Table 2), or by making no progress (``no_progress_steps``). ``reward="progress"`` pays the step's progress along the route instead
     (1 for a full straight step along it), keeping the -50.
 
     ## Starting State
@@ -104,7 +115,9 @@ class CorridorEnv(gym.Env):
     ## Episode End
     Termination (reward -50): the minimum depth reading is below 0.6 m (cause ``"min_depth"``);
     the base touches a wall (``"wall_contact"``) or an obstacle (``"obstacle_contact"``); the
-    robot moved less than 0.02 m over 4 steps (``"stuck"``).
+    robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
+    in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
+    by default).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
@@ -217,6 +230,7 @@ class CorridorEnv(gym.Env):
         advance = self.route.advance(ep.route_s, s)
         ep.progress += advance
         ep.route_s = s
+        ep.count_new_ground(self.config.no_progress_distance)
 
         cause = self._crash_cause(depth)
         terminated = cause is not None
@@ -260,6 +274,7 @@ class CorridorEnv(gym.Env):
             "command": list(ep.command),
             "episode": {"start": list(ep.start), "route_s": ep.route_s, "moves": [list(m) for m in ep.moves],
                         "steps": ep.steps, "distance": ep.distance, "progress": ep.progress,
+                        "ground": list(ep.ground), "since_new_ground": ep.since_new_ground,
                         "trail": [list(t) for t in ep.trail]},
             "np_random": self.np_random.bit_generator.state,
             "world": self.world.to_dict() if self.varying_world else None,
@@ -278,6 +293,7 @@ class CorridorEnv(gym.Env):
             start=tuple(e["start"]), route_s=e["route_s"],
             moves=deque((tuple(m) for m in e["moves"]), maxlen=self.config.stuck_steps + 1),
             steps=e["steps"], distance=e["distance"], progress=e["progress"],
+            ground=tuple(e.get("ground", (0.0, 0.0))), since_new_ground=e.get("since_new_ground", 0),
             trail=[tuple(t) for t in e["trail"]], command=tuple(state["command"]),
         )
         self.np_random.bit_generator.state = state["np_random"]
@@ -309,6 +325,8 @@ class CorridorEnv(gym.Env):
         moves = self._episode.moves
         if len(moves) == moves.maxlen and math.dist(moves[0], moves[-1]) < self.config.stuck_distance:
             return "stuck"
+        if 0 < self.config.no_progress_steps <= self._episode.since_new_ground:
+            return "no_progress"
         return None
 
     def _draw_start(self) -> tuple[float, float, float]:
@@ -351,8 +369,22 @@ class _Episode:
     steps: int = 0
     distance: float = 0.0
     progress: float = 0.0
+    ground: tuple[float, float] = (0.0, 0.0)  #: (lowest, highest) route progress counted as new ground
+    since_new_ground: int = 0  #: steps since ``ground`` last grew
     trail: list = field(default_factory=list)
     command: tuple[float, float] = (0.0, 0.0)  #: (linear, angular) of the last step
+
+    def count_new_ground(self, distance: float) -> None:
+        """Grow ``ground`` where the progress passed either end of it by ``distance``, else count the step."""
+        low, high = self.ground
+        if self.progress >= high + distance:
+            self.ground = (low, self.progress)
+        elif self.progress <= low - distance:
+            self.ground = (self.progress, high)
+        else:
+            self.since_new_ground += 1
+            return
+        self.since_new_ground = 0
 
     @classmethod
     def empty(cls) -> "_Episode":
