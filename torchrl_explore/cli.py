@@ -63,10 +63,11 @@ def _evaluate(args) -> None:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
             print(f"  episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
-                  f"distance {ep['distance']:.2f} m, laps {ep['laps']}")
-        survived = sum(ep["cause"] == "time_limit" for ep in report["episodes"])
+                  f"distance {ep['distance']:.2f} m, progress {ep['progress']:.2f} m, laps {ep['laps']}, "
+                  f"{ep['outcome']}")
+        goals = sum(ep["outcome"] == "goal" for ep in report["episodes"])
         print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
-              f"{survived}/{len(report['episodes'])} survived {args.max_steps} steps")
+              f"{goals}/{len(report['episodes'])} met the goal")
     table = markdown_table(summarise(reports))
     print(table)
     if args.json:
