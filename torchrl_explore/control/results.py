@@ -64,7 +64,7 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
 def _draw_episodes(report: dict, world, path: Path) -> None:
     from ..plots import save_figure, world_figure
 
-    labels = [f"{e['steps']} steps, {e['cause']}" for e in report["episodes"]]
+    labels = [f"{e['steps']} steps, {e['outcome']}" for e in report["episodes"]]
     fig = world_figure(world, report.pop("trajectories"), labels,
                        title=f"{report['group']} on {world.name}: score {report['mean_score']:.0f}")
     save_figure(fig, path)
