@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -78,6 +79,17 @@ def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_polic
     assert len(lines) == 3 and lines[2].startswith("| straight-tuned | straight_corridor | 2 |")
     for seed in (0, 1):
         assert (tmp_path / "pictures" / f"straight-tuned-s{seed}-straight_corridor.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluate_with_kinect_noise_names_it_in_the_report_and_the_table(seed_policies, tmp_path, capsys):
+    report, table = tmp_path / "eval.json", tmp_path / "table.md"
+    assert cli_main(["evaluate", "--policy", str(seed_policies[0]), "--episodes", "1", "--max-steps", "3",
+                     "--depth-noise", "kinect", "--json", str(report), "--markdown", str(table)]) == 0
+    assert json.loads(report.read_text())["depth_noise"] == "kinect"
+    assert table.read_text().splitlines()[2].startswith("| straight-tuned | straight_corridor (kinect noise) | 1 |")
+    with pytest.raises(SystemExit):
+        cli_main(["evaluate", "--policy", str(seed_policies[0]), "--depth-noise", "gaussian"])
+    assert "invalid choice: 'gaussian'" in capsys.readouterr().err
 
 
 def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_policies, write_world):

@@ -15,6 +15,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..envs import CorridorEnv
+from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 
 
 class GreedyPolicy:
@@ -120,12 +121,18 @@ def rank_episodes(episodes: list[Episode]) -> tuple[int, float]:
     return sum(goal_met(e) for e in episodes), sum(e.score for e in episodes) / len(episodes)
 
 
-def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None) -> Episode:
-    """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass."""
+def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None,
+                depth_noise: KinectNoise | None = None) -> Episode:
+    """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass.
+
+    With ``depth_noise``, the policy sees every frame corrupted by that sensor model (seeded
+    ``seed``, so an episode repeats exactly); the env's own rules read the exact frame.
+    """
     obs, info = env.reset(seed=seed)
+    see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
     score, trajectory = 0.0, [_xy(info)]
     for step in range(1, max_steps + 1):
-        obs, reward, terminated, truncated, info = env.step(policy(obs["depth"]))
+        obs, reward, terminated, truncated, info = env.step(policy(see(obs["depth"])))
         score += float(reward)
         trajectory.append(_xy(info))
         if terminated or truncated:
@@ -142,11 +149,12 @@ def _xy(info: dict) -> tuple[float, float]:
 
 
 def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int,
-                      progress: bool = False) -> list[Episode]:
-    """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts."""
+                      progress: bool = False, depth_noise: KinectNoise | None = None) -> list[Episode]:
+    """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts
+    (and the same ``depth_noise``, see :func:`run_episode`)."""
     from tqdm import tqdm
 
-    return [run_episode(env, policy, max_steps, seed=seed + i)
+    return [run_episode(env, policy, max_steps, seed=seed + i, depth_noise=depth_noise)
             for i in tqdm(range(episodes), desc=f"evaluate {env.world.name}", unit="episode", disable=not progress)]
 
 
@@ -175,20 +183,26 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
 
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
-                    start: str = "jitter", progress: bool = True, trajectories: bool = False) -> dict:
+                    start: str = "jitter", progress: bool = True, trajectories: bool = False,
+                    depth_noise: str | None = None) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
     ("jitter" by default, so that the episodes differ; "fixed" repeats one start). With
-    ``trajectories`` the report also holds each episode's (x, y) path.
+    ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
+    of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
+    missing pixels of perception training on every frame the policy sees), or None.
     """
+    if depth_noise is not None and depth_noise not in DEPTH_NOISE:
+        raise ValueError(f"depth_noise must be one of {sorted(DEPTH_NOISE)} or None, got {depth_noise!r}")
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)
     env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
     policy = GreedyPolicy(perception, actor)
     try:
-        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress)
+        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress,
+                                    depth_noise=DEPTH_NOISE.get(depth_noise))
     finally:
         env.close()
     n = len(results)
@@ -199,6 +213,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
         "trained_on": meta["world"],
         "start": start,
         "max_steps": max_steps,
+        "depth_noise": depth_noise,
         "episodes": [r.summary() for r in results],
         "mean_score": sum(r.score for r in results) / n,
         "mean_steps": sum(r.steps for r in results) / n,

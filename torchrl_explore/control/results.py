@@ -41,17 +41,19 @@ def own_world(policy: str | os.PathLike) -> str:
 
 def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
                   seed: int = 0, start: str = "jitter", progress: bool = True,
-                  plot_dir: str | os.PathLike | None = None) -> list[dict]:
+                  plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None) -> list[dict]:
     """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
 
     With ``plot_dir``, each (policy, world) also gets ``<policy>-<world>.png``: the episodes'
     trajectories over the map (not for "random", whose map changes every episode).
+    ``depth_noise`` ("kinect" or None) corrupts every frame the policies see.
     """
     reports = []
     for policy in policies:
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
-            report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw)
+            report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,
+                                     depth_noise=depth_noise)
             report["group"] = policy_group(policy)
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
                 report["world"] = RANDOM_WORLDS
@@ -78,7 +80,9 @@ def summarise(reports: list[dict]) -> list[dict]:
     others ended."""
     rows: dict[tuple[str, str], list[dict]] = {}
     for report in reports:
-        rows.setdefault((report["group"], report["world"]), []).append(report)
+        noise = report.get("depth_noise")
+        world = report["world"] + (f" ({noise} noise)" if noise else "")
+        rows.setdefault((report["group"], world), []).append(report)
     table = []
     for (group, world), seeds in rows.items():
         def stat(of):

@@ -20,6 +20,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from ..fileio import atomic_path
+from .depth_noise import KinectNoise
 from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
 
 
@@ -40,10 +41,10 @@ class TrainConfig:
     patience: int = 6
     """Stop after this many epochs without a better validation accuracy; the best epoch's weights
     are kept."""
-    noise_scale: float = 1.0
+    noise_scale: float = KinectNoise.scale
     """Multiplier of the Kinect v1 axial noise model sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2 m
-    (Nguyen, Izadi & Lovell 2012) added to valid pixels; 0 disables it."""
-    missing_max: float = 0.05
+    (Nguyen, Izadi & Lovell 2012) added to valid pixels; 0 disables it (:class:`KinectNoise`)."""
+    missing_max: float = KinectNoise.missing_max
     """Each training frame loses a fraction, drawn uniformly in [0, missing_max], of its pixels
     (set to 0, "no reading"), as a Kinect does on edges and dark or shiny surfaces."""
     balance_classes: bool = False
@@ -133,11 +134,6 @@ def split_by_episode(
     return torch.nonzero(~is_val).squeeze(1), torch.nonzero(is_val).squeeze(1)
 
 
-def kinect_noise_sigma(depth: torch.Tensor) -> torch.Tensor:
-    """Axial noise standard deviation of a Kinect v1 at depth ``depth`` metres (Nguyen et al. 2012)."""
-    return 0.0012 + 0.0019 * (depth - 0.4) ** 2
-
-
 def augment(
     depth: torch.Tensor, labels: torch.Tensor, config: TrainConfig, generator: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,20 +148,9 @@ def augment(
     Returns:
         The augmented (depth, labels).
     """
-    depth = depth.clone()
-    b = depth.shape[0]
-    valid = torch.isfinite(depth) & (depth > 0)
-    if config.noise_scale > 0:
-        noise = torch.randn(depth.shape, generator=generator, device=depth.device)
-        noisy = depth + config.noise_scale * kinect_noise_sigma(depth) * noise
-        # Noise must not turn a reading into "no reading" (<= 0) nor a hole into a reading.
-        depth = torch.where(valid, noisy.clamp_min(1e-3), depth)
-    if config.missing_max > 0:
-        rate = torch.rand(b, 1, 1, generator=generator, device=depth.device) * config.missing_max
-        holes = torch.rand(depth.shape, generator=generator, device=depth.device) < rate
-        depth = depth.masked_fill(holes, 0.0)
+    depth = KinectNoise(config.noise_scale, config.missing_max).corrupt(depth, generator)
     if config.flip_prob > 0:
-        flip = torch.rand(b, generator=generator, device=depth.device) < config.flip_prob
+        flip = torch.rand(depth.shape[0], generator=generator, device=depth.device) < config.flip_prob
         depth = torch.where(flip[:, None, None], depth.flip(-1), depth)
         labels = torch.where(flip, 2 - labels, labels)
     return depth, labels
