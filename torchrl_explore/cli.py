@@ -262,6 +262,17 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--max-age", type=float, default=0.5, help="older commands are stale: frame dropped, s")
     imp.add_argument("--min-speed", type=float, default=0.01, help="slower without a turn is stopped: dropped, m/s")
     imp.set_defaults(func=_dataset_import)
+
+    from .deploy.cli import add_drive_arguments, add_drive_bag_arguments, drive_bag_main, drive_main
+
+    drive_bag = sub.add_parser("drive-bag", help="replay a robot's ROS 2 bag through a policy: its commands, "
+                                                 "Q-values and agreement with the recorded teleop")
+    add_drive_bag_arguments(drive_bag)
+    drive_bag.set_defaults(func=drive_bag_main)
+    drive = sub.add_parser("drive", help="drive a robot: a ROS 2-compatible node over Cyclone DDS (depth in, "
+                                         "cmd_vel out, stops when unsafe); needs the [ros2] extra")
+    add_drive_arguments(drive)
+    drive.set_defaults(func=drive_main)
     return parser
 
 
