@@ -66,3 +66,14 @@ def test_bench_runs_a_benchmark_script(capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["benchmark"] == "env" and report["steps"] == 20 and report["env_steps_per_s"] > 0
     assert main(["bench", "nothing"]) == 2
+
+
+POLICY = str(Path(__file__).resolve().parents[1] / "data" / "policies" / "straight_corridor.pt")
+
+
+@pytest.mark.parametrize("option", [["--episodes", "0"], ["--max-steps", "0"]])
+def test_evaluate_without_episodes_or_steps_is_one_clear_error(capsys, option):
+    assert main(["evaluate", "--policy", POLICY, *option]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("torchrl-explore: error: evaluate needs at least 1 episode of at least 1 step")
+    assert err.count("\n") == 1

@@ -280,3 +280,20 @@ def test_held_out_worlds_load_and_the_expert_laps_them(path):
     info = _expert_drive(env, seed=0, steps=400)
     env.close()
     assert info["laps"] >= 1, (path.stem, info)
+
+
+def test_a_frame_with_nan_pixels_still_ends_the_episode_by_the_min_depth_rule(monkeypatch):
+    env = CorridorEnv("straight_corridor")
+    try:
+        for frame, nearest in [(np.full((120, 160), 0.3, np.float32), 0.3), (np.full((120, 160), np.nan, np.float32), None)]:
+            frame[5, 7] = np.nan  # one pixel without a reading (the whole frame in the second case)
+            env.reset(seed=0)
+            monkeypatch.setattr(env.sim, "depth", lambda frame=frame: frame)
+            _, reward, terminated, _, info = env.step(FORWARD)
+            assert terminated and info["cause"] == "min_depth" and reward == -50
+            if nearest is None:
+                assert math.isnan(info["min_depth"])  # no reading at all: blind, so it counts as too near
+            else:
+                assert info["min_depth"] == pytest.approx(nearest)  # the nearest valid reading
+    finally:
+        env.close()

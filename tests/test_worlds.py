@@ -78,6 +78,11 @@ def _mutate(path, value):
         (("route", 1), [1, 0], "route[1]", "zero-length"),
         (("loop",), "yes", "loop", "true or false"),
         (("name",), "", "name", "non-empty"),
+        # far from the origin the renderer's float32 turns depth into garbage (min depth -1e6 at 1e6 m)
+        (("walls", 0, "from"), [1e6, -1], "walls[0].from[0]", "within 1000 m of the origin"),
+        (("route", 1), [5.5, -2e3], "route[1][1]", "within 1000 m of the origin"),
+        (("start_poses", 0), [1e4, 0.0, 0.0], "start_poses[0][0]", "within 1000 m of the origin"),
+        (("obstacles", 1, "radius"), 5e3, "obstacles[1].radius", "within 1000 m of the origin"),
     ],
 )
 def test_malformed_world_names_file_key_problem(write_world, path, value, key, problem):
@@ -97,6 +102,33 @@ def test_not_json_and_missing_file(tmp_path):
         load_world(tmp_path / "absent.json")
     with pytest.raises(WorldError, match="top level"):
         parse_world([1, 2], source="list.json")
+
+
+def test_a_deeply_nested_world_file_is_one_world_error(tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"name": "deep", "walls": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(WorldError, match=r"deep\.json: not valid JSON \(nested too deeply"):
+        load_world(deep)
+
+
+def test_a_loop_route_that_closes_on_its_first_point_loads_without_the_repeat(write_world):
+    from torchrl_explore.envs import CorridorEnv
+
+    ring = load_world("circular_corridor").to_dict()
+    ring["route"].append(ring["route"][0])  # the natural way to write a closed ring
+    world = load_world(write_world(ring))
+    assert world.route == load_world("circular_corridor").route
+    assert math.isclose(Route.of(world).length, 16.4)
+    env = CorridorEnv(world)
+    try:
+        env.reset(seed=0)
+        for _ in range(3):
+            _, _, terminated, _, info = env.step(1)
+            assert not terminated and math.isfinite(info["progress"]) and info["progress"] > 0
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="zero-length segment"):
+        Route([[0, 0], [4, 0], [4, 2], [0, 2], [0, 0]], loop=True)
 
 
 def test_route_projection_progress_and_wrap():

@@ -163,14 +163,16 @@ def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: in
 
     Collected once per run (seeded): uniform points of the route with up to 0.2 rad of heading
     noise, whatever the env's own start mode, so that the set covers straight parts, corners and
-    obstacles alike.
+    obstacles alike. Where the env's world varies (a list of worlds, ``"random"``), each state's
+    reset is seeded ``seed + i`` and the point is taken on the route of the world that reset draws,
+    so the set is the same in every run of a seed whatever the env did before. (The env's RNG is
+    reseeded then; test episodes seed their own resets.)
     """
     rng = np.random.default_rng(seed)
     frames = []
-    for _ in range(n):
-        x, y, yaw = env.route.point_at(float(rng.uniform(0, env.route.length)))
-        yaw += float(rng.uniform(-0.2, 0.2))
-        obs, _ = env.reset(options={"pose": (x, y, yaw)})
+    for i in range(n):
+        where = {"route_fraction": float(rng.uniform(0, 1)), "yaw_offset": float(rng.uniform(-0.2, 0.2))}
+        obs, _ = env.reset(seed=seed + i if env.varying_world else None, options=where)
         frames.append(policy.features(obs["depth"]))
     return torch.stack(frames)
 
@@ -195,6 +197,9 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     """
     if depth_noise is not None and depth_noise not in DEPTH_NOISE:
         raise ValueError(f"depth_noise must be one of {sorted(DEPTH_NOISE)} or None, got {depth_noise!r}")
+    if episodes < 1 or max_steps < 1:
+        raise ValueError(f"evaluate needs at least 1 episode of at least 1 step, got episodes={episodes}, "
+                         f"max_steps={max_steps}")
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)

@@ -81,6 +81,15 @@ class EnvConfig:
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
 
 
+def nearest_reading(depth: np.ndarray) -> float:
+    """The smallest depth reading of a frame, pixels without one (NaN) left out; NaN if it has none.
+
+    A plain ``depth.min()`` is NaN as soon as one pixel is, and ``NaN < 0.6`` is False: one bad
+    pixel would switch the min-depth rule off.
+    """
+    return float(np.fmin.reduce(depth, axis=None))
+
+
 class CorridorEnv(gym.Env):
     """A Turtlebot 2 with a Kinect-like depth camera in a corridor world, simulated in pybullet.
 
@@ -113,7 +122,8 @@ class CorridorEnv(gym.Env):
     nearer than 0.45 m to a wall or obstacle are drawn again.
 
     ## Episode End
-    Termination (reward -50): the minimum depth reading is below 0.6 m (cause ``"min_depth"``);
+    Termination (reward -50): the minimum depth reading is below 0.6 m, pixels without a reading
+    (NaN) left out, or the frame has no reading at all (cause ``"min_depth"``);
     the base touches a wall (``"wall_contact"``) or an obstacle (``"obstacle_contact"``); the
     robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
     in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
@@ -121,7 +131,8 @@ class CorridorEnv(gym.Env):
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
-    ``pose`` (x, y, yaw), ``min_depth`` (m), ``cause`` (None while running), ``distance``
+    ``pose`` (x, y, yaw), ``min_depth`` (m, the nearest valid reading; NaN if none), ``cause``
+    (None while running), ``distance``
     (metres driven this episode), ``progress`` (metres along the route, signed), ``laps``
     (completed laps of a loop route), ``route_s`` (arc-length position on the route).
 
@@ -193,7 +204,10 @@ class CorridorEnv(gym.Env):
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose.
+        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose, and
+        ``options={"route_fraction": f, "yaw_offset": d}`` starts at fraction ``f`` of the route's
+        length, heading along it plus ``d`` radians: of the world this reset draws, where the world
+        varies (a pose would belong to the previous one).
 
         After :meth:`restore_on_next_reset`, the next reset instead resumes the saved episode
         where it was (the way a collector built anew picks up a killed run).
@@ -205,7 +219,12 @@ class CorridorEnv(gym.Env):
         if self.varying_world:
             choice = self._world_choices[int(self.np_random.integers(len(self._world_choices)))]
             self._set_world(random_world(self.np_random) if choice == RANDOM_WORLDS else choice)
-        pose = tuple((options or {}).get("pose") or self._draw_start())
+        options = options or {}
+        if "route_fraction" in options:
+            x, y, yaw = self.route.point_at(float(options["route_fraction"]) * self.route.length)
+            pose = (x, y, yaw + float(options.get("yaw_offset", 0.0)))
+        else:
+            pose = tuple(options.get("pose") or self._draw_start())
         self.sim.reset(*pose)
         s = self.route.project(pose[:2]).s
         self._episode = _Episode(start=pose, route_s=s, moves=deque([pose[:2]], maxlen=self.config.stuck_steps + 1))
@@ -320,7 +339,7 @@ class CorridorEnv(gym.Env):
         contact = self.sim.contact()
         if contact is not None:
             return f"{contact.kind}_contact"
-        if float(depth.min()) < self.config.min_depth:
+        if not nearest_reading(depth) >= self.config.min_depth:  # NaN (no reading at all) counts as too near
             return "min_depth"
         moves = self._episode.moves
         if len(moves) == moves.maxlen and math.dist(moves[0], moves[-1]) < self.config.stuck_distance:
@@ -350,7 +369,7 @@ class CorridorEnv(gym.Env):
         laps = int(max(ep.progress, 0.0) // self.route.length) if self.world.loop else 0
         return {
             "pose": np.asarray(pose, dtype=np.float64),
-            "min_depth": float(depth.min()),
+            "min_depth": nearest_reading(depth),
             "cause": cause,
             "distance": ep.distance,
             "progress": ep.progress,

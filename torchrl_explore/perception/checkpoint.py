@@ -80,7 +80,7 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
-        raise CheckpointError(f"{path} is not a readable perception checkpoint: {_load_failure(e)}") from e
+        raise CheckpointError(f"{path} is not a readable perception checkpoint: {load_failure_reason(e)}") from e
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
         found = (f"keys {sorted(map(str, checkpoint))[:8]}" if isinstance(checkpoint, dict)
                  else f"a {type(checkpoint).__name__}")
@@ -96,9 +96,10 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     return checkpoint
 
 
-def _load_failure(error: Exception) -> str:
+def load_failure_reason(error: Exception) -> str:
     """One line saying why ``torch.load(weights_only=True)`` failed (its own message is a page
-    that suggests ``weights_only=False``, which we never want a user to do on an unknown file)."""
+    that suggests ``weights_only=False``, which we never want a user to do on an unknown file);
+    for every torch file the package reads: perception checkpoints, policy files, run checkpoints."""
     message = str(error)
     refused = re.search(r"Unsupported global: GLOBAL (\S+)", message)
     if refused:

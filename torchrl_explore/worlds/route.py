@@ -27,8 +27,12 @@ class Route:
     """A polyline (closed when ``loop``) with arc-length parametrisation.
 
     Args:
-        points: the route's points, at least two.
+        points: the route's points, at least two, no two in a row equal (a loop's last point is
+            joined to its first: do not repeat it; :func:`~.world.parse_world` drops such a repeat).
         loop: whether the last point connects back to the first.
+
+    Raises:
+        ValueError: two consecutive points are equal (a zero-length segment has no direction).
     """
 
     def __init__(self, points, loop: bool):
@@ -39,6 +43,10 @@ class Route:
         self.points = pts
         seg = np.diff(pts, axis=0)
         self.seg_len = np.linalg.norm(seg, axis=1)
+        if not self.seg_len.all():
+            i = int(np.argmin(self.seg_len))
+            raise ValueError(f"route point {i + 1 if i + 1 < len(points) else 0} equals point {i}: a zero-length "
+                             f"segment")
         self.seg_dir = seg / self.seg_len[:, None]
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum[-1])

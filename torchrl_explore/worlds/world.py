@@ -19,6 +19,11 @@ KNOWN_KEYS = {"name", "walls", "obstacles", "start_poses", "route", "loop", "des
 REQUIRED_KEYS = ("name", "walls", "start_poses", "route")
 #: A start pose closer than this to a wall or obstacle (base radius plus a margin) is rejected.
 START_CLEARANCE = 0.2
+#: Every coordinate and size must lie within this many metres of the origin. pybullet's TinyRenderer
+#: works in float32: a world moved 1 km off the origin renders depth within 0.3 mm (mean) of the same
+#: world at it, 100 km off 4% of the pixels are off by more than 1 cm, and 1000 km off the depth is
+#: garbage (readings of -1e6 m).
+MAX_COORDINATE = 1000.0
 
 
 class WorldError(ValueError):
@@ -130,6 +135,8 @@ def load_world(name_or_path: str | Path | World) -> World:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise WorldError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise WorldError(f"{path}: not valid JSON (nested too deeply to be a world file)") from None
     return parse_world(data, source=str(path))
 
 
@@ -159,6 +166,8 @@ def parse_world(data: Any, source: str = "<dict>") -> World:
     loop = data.get("loop", False)
     if not isinstance(loop, bool):
         v.fail("loop", f"must be true or false, got {loop!r}")
+    if loop and len(route) > 2 and route[-1] == route[0]:
+        route = route[:-1]  # a ring written closed: a loop's last point joins its first anyway
     if loop and len(route) < 3:
         v.fail("route", "a loop needs at least 3 points")
     description = data.get("description", "")
@@ -217,19 +226,24 @@ class _Validator:
             self.fail(key, f"needs at least {min_len} entries, got {len(value)}")
         return value
 
-    def number(self, key: str, value: Any, positive: bool = False) -> float:
+    def number(self, key: str, value: Any, positive: bool = False, metres: bool = True) -> float:
+        """A finite number; ``metres`` (coordinates and sizes) bounds it by :data:`MAX_COORDINATE`."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(key, f"must be a number, got {value!r}")
         if not math.isfinite(value):
             self.fail(key, f"must be finite, got {value!r}")
         if positive and value <= 0:
             self.fail(key, f"must be > 0, got {value!r}")
+        if metres and abs(value) > MAX_COORDINATE:
+            self.fail(key, f"{value!r} m is not within {MAX_COORDINATE:.0f} m of the origin (the renderer "
+                           f"loses depth precision far from it: move the world nearer the origin)")
         return float(value)
 
     def vector(self, key: str, value: Any, n: int) -> tuple[float, ...]:
+        """``n`` numbers: metres, except a third (a pose's yaw, radians)."""
         if not isinstance(value, list) or len(value) != n:
             self.fail(key, f"must be a list of {n} numbers, got {value!r}")
-        return tuple(self.number(f"{key}[{i}]", x) for i, x in enumerate(value))
+        return tuple(self.number(f"{key}[{i}]", x, metres=i < 2) for i, x in enumerate(value))
 
     def point(self, key: str, value: Any) -> tuple[float, float]:
         return self.vector(key, value, 2)  # type: ignore[return-value]
@@ -268,7 +282,8 @@ class _Validator:
             size = self.point(f"{key}.size", d["size"])
             for i, s in enumerate(size):
                 self.number(f"{key}.size[{i}]", s, positive=True)
-            return Obstacle("box", center, height, size=size, yaw=self.number(f"{key}.yaw", d.get("yaw", 0.0)))
+            yaw = self.number(f"{key}.yaw", d.get("yaw", 0.0), metres=False)
+            return Obstacle("box", center, height, size=size, yaw=yaw)
         if kind == "cylinder":
             if "radius" not in d:
                 self.fail(f"{key}.radius", "required key is missing for a cylinder")
