@@ -68,7 +68,7 @@ def test_bench_runs_a_benchmark_script(capsys):
     assert main(["bench", "nothing"]) == 2
 
 
-POLICY = str(Path(__file__).resolve().parents[1] / "data" / "policies" / "straight_corridor.pt")
+POLICY = "straight_corridor"  # a shipped policy, by name
 
 
 @pytest.mark.parametrize("option", [["--episodes", "0"], ["--max-steps", "0"]])

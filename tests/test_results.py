@@ -13,6 +13,7 @@ from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor
 from torchrl_explore.control.results import markdown_table, own_world, policy_group, summarise
+from torchrl_explore.control.shipped import SHIPPED_POLICIES, policy_path, shipped_policy_names
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -127,12 +128,12 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
     assert not (tmp_path / "x.pt").exists()
 
 
-SHIPPED = sorted((Path(__file__).parents[1] / "data" / "policies").rglob("*.pt"))
+SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
-    """Each data/policies file loads, is at most 20 MB, names the world it was trained on, and
+    """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
     drives its world's first 60 steps without a crash (its full evaluation: README, Results)."""
     from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
     from torchrl_explore.envs import CorridorEnv
@@ -148,3 +149,20 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
         assert episode.route_fraction >= 0.9, episode
     else:
         assert episode.cause == "time_limit", episode
+
+
+def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path, capsys):
+    assert len(SHIPPED) == 10 and shipped_policy_names()[:4] == ["circular_corridor", "circular_corridor-s1",
+                                                                 "circular_corridor-s2", "complex_world"]
+    assert policy_path("complex_world-s2") == SHIPPED_POLICIES / "seeds" / "complex_world-s2.pt"
+    assert policy_path(SHIPPED[0]) == SHIPPED[0]
+    out = tmp_path / "eval.json"
+    assert cli_main(["evaluate", "--policy", "straight_corridor", "--episodes", "1", "--max-steps", "3",
+                     "--start", "fixed", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["world"] == "straight_corridor" and Path(report["policy"]) == SHIPPED_POLICIES / "straight_corridor.pt"
+    capsys.readouterr()
+    assert cli_main(["evaluate", "--policy", "circular_coridor"]) == 2
+    err = capsys.readouterr().err
+    assert "circular_coridor does not exist, and it is not the name of a shipped policy (circular_corridor," in err
+    assert cli_main(["evaluate", "--policy", "runs/circular_corridor"]) == 2  # a path is never taken for a name

@@ -176,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "row per policy group (file names that differ only by a -s<seed> suffix) "
                                     "and world: mean ± std over the seeds.")
     ev.add_argument("--policy", required=True, nargs="+",
-                    help="policy files: RUN/policy.pt, data/policies/<world>.pt, data/policies/seeds/*.pt")
+                    help="policy files (RUN/policy.pt) or names of shipped policies (circular_corridor, "
+                         "complex_world-s1, ...: torchrl_explore/data/policies)")
     ev.add_argument("--world", nargs="*", default=[],
                     help="built-in names, world files or 'random' (default: each policy's own training world)")
     ev.add_argument("--episodes", type=int, default=5)
@@ -216,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision)")
     export.add_argument("policy", help="RUN/policy.pt or RUN/policy_best.pt")
-    export.add_argument("out", help="where to write it, e.g. data/policies/<world>.pt")
+    export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
     export.set_defaults(func=_export_policy)
 

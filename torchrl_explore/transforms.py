@@ -214,7 +214,7 @@ def make_perception_transform(
 
     Args:
         model_or_checkpoint: a network, a checkpoint path, or ``None`` for the shipped weights
-            (``data/perception.pt`` of the checkout).
+            (``torchrl_explore/data/perception.pt``, installed with the package).
         in_key: the env's metric depth entry, ``(..., 120, 160)``; it is replaced by its
             preprocessed ``(..., 1, 120, 160)`` form.
         out_key: where the ``(..., 64, 15, 20)`` feature maps go.

@@ -19,6 +19,7 @@ from ..envs.corridor_env import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
 from .evaluation import CIRCLING, GOAL, Episode, evaluate_policy, outcome
 from .run_folder import RunFolderError, read_policy_payload
+from .shipped import policy_path
 
 
 def policy_group(path: str | os.PathLike) -> str:
@@ -44,12 +45,13 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
                   plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None) -> list[dict]:
     """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
 
+    ``policies`` are policy files or names of shipped policies (:func:`~.shipped.policy_path`).
     With ``plot_dir``, each (policy, world) also gets ``<policy>-<world>.png``: the episodes'
     trajectories over the map (not for "random", whose map changes every episode).
     ``depth_noise`` ("kinect" or None) corrupts every frame the policies see.
     """
     reports = []
-    for policy in policies:
+    for policy in map(policy_path, policies):
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
             report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,

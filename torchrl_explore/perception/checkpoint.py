@@ -26,10 +26,10 @@ FORMAT = "torchrl_explore.perception"
 VERSION = 1
 """Checkpoint layout version; bumped when the layout changes."""
 
-SHIPPED_PERCEPTION = Path(__file__).resolve().parents[2] / "data" / "perception.pt"
-"""``data/perception.pt`` of the checkout (beside the shipped dataset and policies; the package
-is installed editable by ``make``): the trained weights ``make_perception_transform()`` loads.
-The one place that knows this path."""
+SHIPPED_PERCEPTION = Path(__file__).resolve().parents[1] / "data" / "perception.pt"
+"""``torchrl_explore/data/perception.pt``, package data (so an installed wheel has it too, beside
+the shipped policies): the trained weights ``make_perception_transform()`` loads. The one place
+that knows this path."""
 
 
 class CheckpointError(ValueError):
