@@ -16,6 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 from torchrl_explore.cli import main
 from torchrl_explore.control.evaluation import GreedyPolicy
 from torchrl_explore.control.run_folder import RunFolderError, load_policy
+from torchrl_explore.control.shipped import SHIPPED_POLICIES
 from torchrl_explore.datasets import DatasetError
 from torchrl_explore.datasets.bag_import import reduce_depth
 from torchrl_explore.datasets.messages import depth_to_mm
@@ -24,8 +25,7 @@ from torchrl_explore.deploy.policy import image_of_array
 from torchrl_explore.deploy.safety import NEAR_OBSTACLE, NO_READING, frame_stop
 from torchrl_explore.envs import CorridorEnv
 
-ROOT = Path(__file__).resolve().parents[1]
-POLICY = ROOT / "data" / "policies" / "circular_corridor.pt"
+POLICY = SHIPPED_POLICIES / "circular_corridor.pt"
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 DEPTH, CMD_VEL = "/camera/depth/image_raw", "/cmd_vel"
 SECOND = 1_000_000_000

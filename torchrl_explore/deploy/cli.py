@@ -21,7 +21,8 @@ _DRIVE, _SAFETY, _TOPICS = DriveConfig(), SafetyConfig(), Topics()
 
 
 def _add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--policy", required=True, help="policy file (data/policies/<world>.pt, RUN/policy.pt)")
+    parser.add_argument("--policy", required=True,
+                        help="policy file (RUN/policy.pt) or the name of a shipped policy (circular_corridor)")
     parser.add_argument("--depth-topic", default=_TOPICS.depth,
                         help="sensor_msgs/Image depth frames, 16UC1 mm or 32FC1 m; 640x480, 320x240 or 160x120")
     parser.add_argument("--cmd-vel-topic", default=_TOPICS.cmd_vel, help="where the velocity commands go")

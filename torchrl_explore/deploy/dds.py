@@ -40,6 +40,7 @@ try:  # the one place cyclonedds is imported: the node takes its entities from h
     from cyclonedds.idl import IdlStruct
     from cyclonedds.idl._machinery import BytesMachine
     from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32
+    from cyclonedds.internal import InvalidSample
     from cyclonedds.pub import DataWriter
     from cyclonedds.qos import Policy, Qos
     from cyclonedds.sub import DataReader
@@ -170,6 +171,12 @@ def uint8_sequence_as_bytes(struct: type, field: str) -> bool:
 FAST_IMAGES = uint8_sequence_as_bytes(Image, "data")
 
 
+def take_valid(reader, n: int = 16) -> list:
+    """Take up to ``n`` samples from a reader, leaving out the "invalid" ones DDS delivers to say
+    that a writer went away (a disposed or unregistered instance carries no data)."""
+    return [s for s in reader.take(N=n) if not isinstance(s, InvalidSample)]
+
+
 def time_of(stamp_ns: int) -> Time:
     """A ``Time`` of nanoseconds."""
     return Time(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
@@ -200,5 +207,5 @@ __all__ = [
     "DDSException", "DataReader", "DataWriter", "DomainParticipant", "FAST_IMAGES", "Header", "Image", "InstanceState", "LOOPBACK_CONFIG",
     "ROS_TOPIC_PREFIX", "ReadCondition", "SampleState", "Time", "Topic", "Twist", "TwistStamped", "Vector3",
     "ViewState", "WaitSet", "command_qos", "dds_topic", "duration", "sensor_qos", "time_of", "twist_sample",
-    "twist_stamped_sample", "uint8_sequence_as_bytes",
+    "take_valid", "twist_stamped_sample", "uint8_sequence_as_bytes",
 ]

@@ -24,9 +24,9 @@ from statistics import median
 import numpy as np
 
 from .dds import (
-    DDSException, DataReader, DataWriter, DomainParticipant, Image, InstanceState, ReadCondition, SampleState, Topic, Twist,
-    TwistStamped, ViewState, WaitSet, command_qos, dds_topic, duration, sensor_qos, twist_sample,
-    twist_stamped_sample,
+    DDSException, DataReader, DataWriter, DomainParticipant, Image, InstanceState, ReadCondition, SampleState,
+    Topic, Twist, TwistStamped, ViewState, WaitSet, command_qos, dds_topic, duration, sensor_qos, take_valid,
+    twist_sample, twist_stamped_sample,
 )
 from .drive_bag import BASE_FRAME
 from .policy import STOP, DeployError, DepthPolicy
@@ -124,7 +124,7 @@ class DriveNode:
             while not stop.is_set():
                 self._waitset.wait(duration(seconds=TICK))
                 woke = time.perf_counter()
-                samples = self._reader.take(N=16)
+                samples = take_valid(self._reader)
                 if samples:
                     last_frame = time.monotonic()
                     self.stats.dropped += len(samples) - 1

@@ -31,6 +31,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..control.evaluation import GreedyPolicy
 from ..control.run_folder import load_policy
+from ..control.shipped import policy_path
 from ..datasets.bag_import import reduce_depth
 from ..datasets.messages import depth_from_image
 from ..envs.corridor_env import TURN_SIGN
@@ -128,23 +129,25 @@ class DepthPolicy:
     """A policy file as a function of one depth frame: ``command, q_values, twist = policy(image)``.
 
     Args:
-        policy_file: a policy written by training or ``export-policy`` (``data/policies/<world>.pt``).
+        policy_file: a policy written by training or ``export-policy`` (``RUN/policy.pt``), or the name
+            of a shipped one (``circular_corridor``).
         config: speeds of the Twist and the robot camera's field of view.
 
     Raises:
-        RunFolderError: the file is missing or is not a policy.
+        FileNotFoundError: neither a file nor the name of a shipped policy.
+        RunFolderError: the file is not a policy.
         DeployError: the camera's field of view is narrower than the trained one.
 
     Example::
 
-        policy = DepthPolicy("data/policies/circular_corridor.pt", DriveConfig(horizontal_fov_deg=58))
+        policy = DepthPolicy("circular_corridor", DriveConfig(horizontal_fov_deg=58))
         command, q_values, twist = policy(image_msg)   # a decoded sensor_msgs/msg/Image
         command, q_values, twist = policy(mm)          # or a (480, 640) uint16 array
     """
 
     def __init__(self, policy_file: str | os.PathLike, config: DriveConfig = DriveConfig()):
-        perception, actor, self.metadata = load_policy(policy_file)
-        self.policy_file = policy_file
+        self.policy_file = policy_path(policy_file)
+        perception, actor, self.metadata = load_policy(self.policy_file)
         self.config = config
         self._greedy = GreedyPolicy(perception, actor)
         self._actor = actor

@@ -18,7 +18,7 @@ from ..sim import Simulation
 from ..worlds import load_world
 from .dds import (
     DataReader, DataWriter, DomainParticipant, Header, Image, Topic, Twist, TwistStamped, command_qos, dds_topic,
-    sensor_qos, time_of,
+    sensor_qos, take_valid, time_of,
 )
 from .policy import Twist as Command
 
@@ -78,7 +78,7 @@ class RobotLink:
         ``(Twist(linear, angular), header stamp in ns or None when unstamped)``."""
         deadline, out = time.monotonic() + timeout, []
         while len(out) < count and time.monotonic() < deadline:
-            samples = self.reader.take(N=64)
+            samples = take_valid(self.reader, 64)
             if not samples:
                 time.sleep(0.001)
             for s in samples:
@@ -112,7 +112,7 @@ class SimulatedRobot:
         """
         self.stamp_ns += round(self.sim.sim_config.control_period * 1e9)
         image = depth_image(self.sim.depth(), self.stamp_ns)
-        self.link.reader.take(N=64)  # a stale stop or a late answer to a resent frame is not this frame's
+        take_valid(self.link.reader, 64)  # a stale stop or a late answer to a resent frame is not this frame's
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             self.link.publish(image)
