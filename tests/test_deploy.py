@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +259,21 @@ def test_drive_bag_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
         assert len(err) == 1 and err[0].startswith("torchrl-explore: error: "), (name, err)
         assert re.search(message, err[0]), (name, err[0])
         assert not out.exists(), name
+
+
+# -- benchmark -----------------------------------------------------------------------------------
+
+def run_bench_deploy(*args: str) -> dict:
+    done = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "benchmarks" / "bench_deploy.py"),
+                           "--frames", "3", *args], capture_output=True, text=True, timeout=300,
+                          env=os.environ | {"OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert set(report["depth_policy_ms"]) >= {"640x480_16UC1", "640x480_32FC1", "640x480_16UC1_act"}
+    assert report["depth_policy_ms"]["640x480_16UC1"]["n"] == 3 and report["depth_policy_ms"]["640x480_16UC1"]["median"] > 0
+    return report
+
+
+def test_bench_deploy_smoke_depth_policy():
+    assert "node" not in run_bench_deploy("--node-frames", "0")
+

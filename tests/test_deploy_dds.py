@@ -23,7 +23,7 @@ import pytest
 pytest.importorskip("cyclonedds", reason="the [ros2] extra (cyclonedds) is not installed")
 
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from test_deploy import POLICY, route_frames  # noqa: E402
+from test_deploy import POLICY, route_frames, run_bench_deploy  # noqa: E402
 
 from torchrl_explore.deploy import STOP, DepthPolicy  # noqa: E402
 from torchrl_explore.deploy import dds  # noqa: E402
@@ -255,3 +255,10 @@ def test_closed_loop_over_dds_the_circular_corridor_policy_drives_300_steps_with
             robot.close()
     assert STOP not in run["commands"] and run["nearest"] >= 0.6, run
     assert run["progress"] > 1.5 * run["lap"], run  # round the loop, not circling on the spot
+
+
+
+@pytest.mark.slow
+def test_bench_deploy_smoke_with_the_node():  # about 20 s: a second process starts the node
+    node = run_bench_deploy("--node-frames", "3")["node"]
+    assert node["round_trip_ms"]["n"] + node["frames_lost_or_late"] >= 3 and node["in_node_ms"]["median"] > 0
