@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  ?= torch==2.13.0
 
-.PHONY: setup train demo test test-all bench clean
+.PHONY: setup train demo test test-all wheel-smoke bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,11 @@ test: setup
 
 test-all: setup
 	$(PY) -m pytest -q -m ""
+
+# The package as a user installs it: a wheel in a fresh venv (CPU torch first, then the wheel with its
+# dependencies), used from another folder: shipped perception weights, a shipped policy by name.
+wheel-smoke: setup
+	PY=$(PY) PYTHON=$(PYTHON) TORCH="$(TORCH)" bash .ci/wheel_smoke.sh
 
 bench: setup
 	$(PY) benchmarks/bench_env.py
