@@ -6,7 +6,8 @@ depth_policy: ``DepthPolicy(image)`` on raw REP 118 images of simulator frames (
 resolution by repeating each pixel), one torch thread, this process pinned to one CPU: per-frame
 median and p90, in ms, for 640x480 16UC1 (the target: <= 5 ms median), 640x480 32FC1, 320x240 and
 160x120 16UC1; and for 640x480 16UC1 its two halves, ``frame`` (decode, crop, block means) and
-``act`` (perception CNN and Q-value net).
+``act`` (perception CNN and Q-value net). The settings run in turn, ``--rounds`` times; the round
+with the lowest median is reported, with every round's median beside it.
 
 node: ``torchrl-explore drive``'s node in a child process pinned to another CPU, all DDS traffic on
 loopback (``CYCLONEDDS_URI`` = the loopback configuration), fed 640x480 16UC1 frames one at a time
@@ -79,7 +80,7 @@ def pin(cpu: int | None) -> int | None:
     return cpu
 
 
-def bench_depth_policy(policy: DepthPolicy, frames: list[np.ndarray], n: int) -> dict:
+def bench_depth_policy(policy: DepthPolicy, frames: list[np.ndarray], n: int, rounds: int) -> dict:
     mm = [depth_to_mm(f) for f in frames]
     cycle = [mm[i % len(mm)] for i in range(n)]
     images = {
@@ -88,12 +89,18 @@ def bench_depth_policy(policy: DepthPolicy, frames: list[np.ndarray], n: int) ->
         "320x240_16UC1": [image_of_array(enlarge(m, 2)) for m in cycle],
         "160x120_16UC1": [image_of_array(m) for m in cycle],
     }
-    out = {name: per_frame(policy, batch) for name, batch in images.items()}
     big = images["640x480_16UC1"]
-    out["640x480_16UC1_frame"] = per_frame(policy.frame, big)
     small = [policy.frame(image) for image in big]
-    out["640x480_16UC1_act"] = per_frame(policy.act, small)
-    return out
+    settings = {name: (policy, batch) for name, batch in images.items()}
+    settings |= {"640x480_16UC1_frame": (policy.frame, big), "640x480_16UC1_act": (policy.act, small)}
+    runs = {name: [] for name in settings}
+    for _ in range(rounds):  # settings in turn, so that a burst of other load does not hit just one
+        for name, (fn, inputs) in settings.items():
+            runs[name].append(per_frame(fn, inputs))
+    # The least disturbed round of each: on a shared machine a round can be much slower for
+    # reasons of its own; every round's median is kept beside it.
+    return {name: min(rs, key=lambda r: r["median"]) | {"round_medians": [r["median"] for r in rs]}
+            for name, rs in runs.items()}
 
 
 def _node_process(policy_file: str, domain: int, cpu: int | None, ready, done, results) -> None:
@@ -153,6 +160,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policy", default="circular_corridor", help="policy file or shipped name")
     parser.add_argument("--frames", type=int, default=300, help="timed frames per DepthPolicy setting")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of the DepthPolicy timings; the best is kept")
     parser.add_argument("--node-frames", type=int, default=200, help="timed frames through the node (0: skip)")
     args = parser.parse_args()
 
@@ -162,7 +170,7 @@ def main() -> None:
     frames = sim_frames(30)
     report = {
         "policy": str(policy.policy_file),
-        "depth_policy_ms": bench_depth_policy(policy, frames, args.frames),
+        "depth_policy_ms": bench_depth_policy(policy, frames, args.frames, args.rounds),
         "depth_policy_cpu": cpu,
         "target_median_ms_640x480_16UC1": 5.0,
     }

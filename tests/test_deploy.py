@@ -265,7 +265,7 @@ def test_drive_bag_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
 
 def run_bench_deploy(*args: str) -> dict:
     done = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "benchmarks" / "bench_deploy.py"),
-                           "--frames", "3", *args], capture_output=True, text=True, timeout=300,
+                           "--frames", "3", "--rounds", "1", *args], capture_output=True, text=True, timeout=300,
                           env=os.environ | {"OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
