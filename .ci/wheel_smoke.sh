@@ -11,7 +11,7 @@ mkdir "$work/src"
 # the files a fresh clone has (tracked, plus untracked ones git does not ignore), not build leftovers
 (cd "$checkout" && git ls-files -z --cached --others --exclude-standard \
   | tar --null --ignore-failed-read -T - -cf - 2>/dev/null) | tar -xf - -C "$work/src"
-(cd "$work/src" && "$checkout/$PY" -m pip wheel --no-deps --no-build-isolation -q -w "$work" . 2>/dev/null)
+(cd "$work/src" && "$checkout/$PY" -m pip wheel --no-deps --no-build-isolation -q -w "$work" .)
 "$PYTHON" -m venv "$work/venv"
 "$work/venv/bin/pip" install -qq "$TORCH"
 "$work/venv/bin/pip" install -qq "$work"/torchrl_explore-*.whl
