@@ -25,6 +25,7 @@ pytest.importorskip("cyclonedds", reason="the [ros2] extra (cyclonedds) is not i
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from test_deploy import POLICY, route_frames, run_bench_deploy  # noqa: E402
 
+from torchrl_explore.cli import main  # noqa: E402
 from torchrl_explore.deploy import STOP, DepthPolicy  # noqa: E402
 from torchrl_explore.deploy import dds  # noqa: E402
 from torchrl_explore.deploy.node import DriveNode  # noqa: E402
@@ -173,6 +174,16 @@ def test_a_frame_it_cannot_read_gives_a_stop_and_one_error_line():
     assert errors == ["torchrl-explore: error: /camera/depth/image_raw: depth encoding 'rgb8' is not a depth image "
                       "(expected one of 16UC1, 32FC1)"], err
     assert "Traceback" not in err and "stop (bad_frame)" in err
+
+
+def test_a_file_that_is_not_a_policy_is_one_line_and_the_node_never_joins_the_domain(tmp_path, capsys):
+    domain, bad = domain_id(), tmp_path / "policy.pt"
+    bad.write_bytes(b"PK\x03\x04 not a torch file")
+    link = RobotLink(domain)
+    assert main(["drive", "--policy", str(bad), "--domain-id", str(domain)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"torchrl-explore: error: {bad} is not a readable policy file"), err
+    assert not link.connected(1.0) and link.commands(timeout=0.2) == []
 
 
 def test_without_cyclonedds_drive_is_one_line_and_publishes_nothing():
