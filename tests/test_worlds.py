@@ -145,16 +145,3 @@ def test_route_projection_progress_and_wrap():
     assert open_route.point_at(10.0)[:2] == pytest.approx((3.0, 0.0))
     assert open_route.advance(2.0, 1.0) == -1.0
     assert math.isclose(Route.of(load_world("circular_corridor")).length, 16.4)
-
-
-def test_random_worlds_are_valid_seeded_and_varied():
-    import numpy as np
-
-    from torchrl_explore.worlds.generate import random_world
-
-    worlds = [random_world(np.random.default_rng(seed)) for seed in range(12)]
-    assert random_world(np.random.default_rng(3)) == worlds[3]
-    assert len({w.description.split(",")[0] for w in worlds}) == 3  # all three shapes
-    assert any(w.obstacles for w in worlds) and any(not w.obstacles for w in worlds)
-    for w in worlds:
-        assert w.loop and parse_world(w.to_dict()) == w

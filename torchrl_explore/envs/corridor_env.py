@@ -144,9 +144,10 @@ class CorridorEnv(gym.Env):
     env = gym.make("torchrl_explore/Corridor-v0", world="my_world.json", start="route")
     env = gym.make("torchrl_explore/StraightCorridor-v0", render_mode="rgb_array")
     ```
-    ``world``: a built-in name, a world file path, ``"random"`` (a new random ring corridor:
-    rectangle, chamfered or L-shaped, 1.6-2.6 m wide, obstacles in half of them, at every reset,
-    drawn with the env's RNG; ``torchrl_explore/RandomCorridors-v0``), or a list of these, one
+    ``world``: a built-in name, a world file path, ``"random"`` (a new random ring corridor at
+    every reset, drawn with the env's RNG: either direction, right- and left-hand corners of 60-150
+    degrees, 1.4-2.6 m wide, dead-end side corridors, obstacles leaving gaps of at least 0.9 m; see
+    :mod:`torchrl_explore.worlds.generate`; ``torchrl_explore/RandomCorridors-v0``), or a list of these, one
     drawn per episode. ``config`` / ``robot`` / ``camera`` /
     ``sim``: the dataclasses, or pass :class:`EnvConfig` fields directly as keywords
     (``max_episode_steps=500``, ``start="jitter"``).

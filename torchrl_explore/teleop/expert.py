@@ -2,7 +2,8 @@
 
 It sees the true pose and the world's route (the corridor's centre line, which in worlds with
 obstacles weaves through the gaps) and steers towards a point a little ahead on the route
-(pure pursuit), so it turns early for corners and stays near the centre line.
+(pure pursuit), so it turns early for corners and stays near the centre line. Where the route
+ahead squeezes through a narrow gap it steers finer, as a careful driver does.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..envs.corridor_env import FORWARD, LEFT, RIGHT
-from ..worlds import Route, World
+from ..worlds import Route, World, clearance
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,14 @@ class ExpertConfig:
     0.3 rad: a dead band under half of it makes every correction overshoot into the opposite
     one (0.12 rad switched command on 54% of steps, 0.2 rad on 25%), which no careful driver
     does and which a single depth frame cannot predict."""
+    tight_clearance: float = 0.525
+    """Where the route passes closer than this to a wall or obstacle (a gap under 1.05 m) within
+    the lookahead, metres, the dead band is ``tight_dead_band`` instead. No built-in world has
+    such a gap; generated ones do (down to 0.9 m)."""
+    tight_dead_band: float = 0.12
+    """Dead band in narrow gaps, radians. Between walls 0.45 m away, a heading error of 0.2 rad
+    drifts the camera's view onto a wall nearer than 0.6 m within a metre: 1-3 of 8 passes of a
+    0.9 m gap succeeded with 0.2, 8 of 8 with 0.12."""
     label_noise: float = 0.0
     """Probability of replacing the command by a random other one (human-like slips)."""
 
@@ -41,13 +50,16 @@ class Expert:
     """
 
     def __init__(self, world: World, config: ExpertConfig = ExpertConfig(), seed: int | None = None):
-        self.route = Route.of(world)
         self.config = config
         self.rng = np.random.default_rng(seed)
+        self.set_world(world)
 
     def set_world(self, world: World) -> None:
         """Follow another world's route (an env drawing random worlds changes it every episode)."""
         self.route = Route.of(world)
+        # Arc lengths (every 0.1 m) where the route is narrow: there the expert steers finer.
+        s = np.arange(0.0, self.route.length, 0.1)
+        self._tight = s[[clearance(world, self.route.point_at(x)[:2]) < self.config.tight_clearance for x in s]]
 
     def heading_error(self, pose) -> float:
         """Signed angle from the robot's heading to the pursuit point, radians (+ = to the left)."""
@@ -56,10 +68,20 @@ class Expert:
         tx, ty, _ = self.route.point_at(s + self.config.lookahead)
         return (math.atan2(ty - y, tx - x) - yaw + math.pi) % (2 * math.pi) - math.pi
 
+    def _in_gap(self, pose) -> bool:
+        """Whether a narrow stretch of the route lies within the lookahead behind or ahead of ``pose``."""
+        if not len(self._tight):
+            return False
+        ahead = self._tight - self.route.project(pose[:2]).s
+        if self.route.loop:
+            ahead = (ahead + self.route.length / 2) % self.route.length - self.route.length / 2
+        return bool((np.abs(ahead) <= self.config.lookahead).any())
+
     def act(self, pose) -> int:
         """The command for ``pose`` (x, y, yaw): 0 left, 1 forward, 2 right."""
         err = self.heading_error(pose)
-        action = LEFT if err > self.config.dead_band else RIGHT if err < -self.config.dead_band else FORWARD
+        band = self.config.tight_dead_band if self._in_gap(pose) else self.config.dead_band
+        action = LEFT if err > band else RIGHT if err < -band else FORWARD
         if self.config.label_noise and self.rng.random() < self.config.label_noise:
             action = int(self.rng.choice([a for a in (LEFT, FORWARD, RIGHT) if a != action]))
         return action

@@ -1,83 +1,362 @@
-"""Random ring-corridor worlds: training variety for policies that must work in unseen worlds.
+"""Random ring-corridor worlds with what buildings have: training variety for policies that must
+work in worlds they never saw.
 
-A world is drawn as a closed centre line (a rectangle, a chamfered rectangle or an L shape, of
-random size), a random corridor width, and optionally obstacles set against the walls with the
-route weaving through the free gap beside each. Walls are the centre line offset by half the
-width to each side, so the route is the corridor's centre line as the format requires.
+A world is drawn as a layout, then built from the world format's primitives (wall segments,
+boxes, cylinders):
+
+- a closed centre line, driven counter-clockwise or clockwise, either rectilinear (every corner
+  90 degrees) or free (corner angles from 60 to 150 degrees), with right-hand as well as
+  left-hand corners (a non-convex ring);
+- one corridor width, 1.4-2.6 m; one wall height, 0.3-2 m;
+- dead-end side corridors opening off straight parts of the ring (T-junctions);
+- obstacles (boxes and cylinders, 0.3-2 m high) against either wall or in mid-corridor, each
+  leaving a free gap of at least 0.9 m that the route weaves through.
+
+The route is the ring's centre line, stepping aside through each obstacle's free gap, so the
+route keeps at least 0.45 m from every wall and obstacle. Any layout that breaks a rule (legs too
+short for their corners, two parts of the ring or a dead end closer than a wall's width of solid
+to each other) is drawn again.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from .world import Obstacle, Wall, World, parse_world
 
-SHAPES = ("rectangle", "chamfered", "L")
+WIDTH = (1.4, 2.6)
+"""Range of the corridor width (wall face to wall face), metres."""
+CORNER_ANGLE = (60.0, 150.0)
+"""Range of the angle between a corner's two legs, degrees (180 would be straight on, 90 a
+rectangle's corner); the robot turns by 180 minus it."""
+HEIGHT = (0.3, 2.0)
+"""Range of wall and obstacle heights, metres."""
+MIN_GAP = 0.9
+"""Narrowest free gap an obstacle leaves for the route, metres."""
 WALL_THICKNESS = 0.1
+SOLID_BETWEEN = 0.4
+"""Least solid (beyond both walls) between two parts of the ring or a dead end, metres."""
+SLOT = 3.2
+"""Length of corridor, metres, that holds one obstacle or one dead-end opening."""
+CORNER_STRAIGHT = 0.8
+"""Least straight wall, metres, on every leg between its two corners."""
+DETOUR = 1.0
+"""The route reaches an obstacle's gap this far, metres, before the obstacle's centre and leaves
+it as far after."""
 
 
-def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random") -> World:
-    """A random closed corridor world.
+@dataclass(frozen=True)
+class DeadEnd:
+    """A dead-end side corridor: it opens off leg ``leg`` at ``along`` metres from the leg's start,
+    on the ``side`` (+1 left, -1 right of the direction of travel)."""
+
+    leg: int
+    along: float
+    side: float
+    width: float
+    depth: float
+    """From the ring's wall face to the dead end's end wall, metres."""
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A drawn ring before it is built into walls: what the properties of a random world are
+    checked on."""
+
+    centre: np.ndarray
+    """(n, 2) corners of the closed centre line, in driving order."""
+    width: float
+    wall_height: float
+    rectilinear: bool
+    dead_ends: tuple[DeadEnd, ...]
+    obstacles: tuple[Obstacle, ...]
+    route: np.ndarray
+    """(m, 2) the route: the centre line with the steps aside through the obstacles' gaps."""
+
+    @property
+    def turns(self) -> np.ndarray:
+        """Signed turn at each corner, degrees (+ left, - right)."""
+        return turns(self.centre)
+
+    @property
+    def clockwise(self) -> bool:
+        return float(self.turns.sum()) < 0
+
+    def corner_angles(self) -> np.ndarray:
+        """The angle between the legs at each corner, degrees."""
+        return 180.0 - np.abs(self.turns)
+
+
+def turns(centre: np.ndarray) -> np.ndarray:
+    """Signed turn at each corner of a closed polyline, degrees (+ left, - right)."""
+    d = np.roll(centre, -1, axis=0) - centre  # leg i leaves corner i
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    turn = heading - np.roll(heading, 1)  # at corner i: from leg i-1 to leg i
+    return np.degrees((turn + math.pi) % (2 * math.pi) - math.pi)
+
+
+def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
+                 dead_ends: bool | None = None) -> World:
+    """A random closed corridor world (see the module docstring for what it holds).
 
     Args:
         rng: the generator to draw from (the env's ``np_random`` keeps worlds seedable).
-        obstacles: force obstacles on or off; ``None`` draws it (half the worlds have some).
+        obstacles: force obstacles on or off; ``None`` draws it (about 60% of worlds have some).
         name: the world's name.
+        dead_ends: force dead-end side corridors on or off; ``None`` draws it (about half).
     """
-    shape = SHAPES[int(rng.integers(len(SHAPES)))]
-    width = float(rng.uniform(1.6, 2.6))
-    lx, ly = float(rng.uniform(4.5, 9.0)), float(rng.uniform(3.5, 7.0))
-    centre = _centre_line(shape, lx, ly, width, rng)
-    walls = _walls(centre, width)
-    if obstacles is None:
-        obstacles = bool(rng.random() < 0.5)
-    route, obs = _obstacles_and_route(centre, width, rng) if obstacles and width >= 2.0 else (centre, [])
-    start = route[0] + 0.4 * (route[1] - route[0]) / np.linalg.norm(route[1] - route[0])
+    return build_world(random_layout(rng, obstacles, dead_ends), name)
+
+
+def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
+                  dead_ends: bool | None = None) -> Layout:
+    """Draw a :class:`Layout`; see :func:`random_world`."""
+    width = float(rng.uniform(*WIDTH))
+    rectilinear = bool(rng.random() < 0.5)
+    centre = _centre_line(rng, width, rectilinear)
+    if rng.random() < 0.5:  # drive it clockwise: every left-hand corner becomes a right-hand one
+        centre = centre[::-1].copy()
+    obstacles = bool(rng.random() < 0.6) if obstacles is None else obstacles
+    dead_ends = bool(rng.random() < 0.5) if dead_ends is None else dead_ends
+    ends, obs, route = _features(rng, centre, width, obstacles, dead_ends)
+    return Layout(centre, width, float(rng.uniform(*HEIGHT)), rectilinear, ends, obs, route)
+
+
+def build_world(layout: Layout, name: str = "random") -> World:
+    """The world of a layout: its walls, obstacles, route and a start pose on the first leg."""
+    route = layout.route
     heading = math.atan2(*(route[1] - route[0])[::-1])
+    start = route[0] + 0.4 * (route[1] - route[0]) / np.linalg.norm(route[1] - route[0])
+    against = int((layout.turns * (-1 if layout.clockwise else 1) < 0).sum())  # right-hand corners of a CCW ring
     data = World(
         name=name,
-        walls=tuple(walls),
+        walls=tuple(_walls(layout)),
         start_poses=((float(start[0]), float(start[1]), heading),),
         route=tuple((float(x), float(y)) for x, y in route),
         loop=True,
-        obstacles=tuple(obs),
-        description=f"random {shape} ring, {width:.2f} m wide, {len(obs)} obstacles",
+        obstacles=layout.obstacles,
+        description=(f"random {'rectilinear' if layout.rectilinear else 'free'} ring, "
+                     f"{'clockwise' if layout.clockwise else 'counter-clockwise'}, {len(layout.centre)} corners "
+                     f"({against} turning against the ring), {layout.width:.2f} m wide, "
+                     f"{len(layout.obstacles)} obstacles, {len(layout.dead_ends)} dead ends"),
     ).to_dict()
     return parse_world(data, source=f"<random world {name}>")  # the same validation as a file
 
 
-def _centre_line(shape: str, lx: float, ly: float, width: float, rng) -> np.ndarray:
-    """Counter-clockwise vertices of the closed centre line."""
-    if shape == "rectangle":
-        pts = [(0, 0), (lx, 0), (lx, ly), (0, ly)]
-    elif shape == "chamfered":
-        c = float(rng.uniform(0.8, min(lx, ly) / 3))
-        pts = [(c, 0), (lx - c, 0), (lx, c), (lx, ly - c), (lx - c, ly), (c, ly), (0, ly - c), (0, c)]
-    else:  # an L: a rectangle with its top-right corner cut out, leaving arms >= 2 widths wide
-        cx = float(rng.uniform(0.45, 0.65)) * lx
-        cy = float(rng.uniform(0.45, 0.65)) * ly
-        cx, cy = max(cx, 2.2 * width), max(cy, 2.2 * width)
-        lx, ly = max(lx, cx + 2.2 * width), max(ly, cy + 2.2 * width)
-        pts = [(0, 0), (lx, 0), (lx, cy), (cx, cy), (cx, ly), (0, ly)]
-    return np.asarray(pts, dtype=np.float64)
+# -- the centre line ------------------------------------------------------------------------------
+def _centre_line(rng, width: float, rectilinear: bool) -> np.ndarray:
+    """Counter-clockwise corners of a closed centre line that fits the rules (drawn until one does)."""
+    for _ in range(10_000):
+        turn = _draw_turns(rng, rectilinear)
+        if turn is None:
+            continue
+        heading = np.cumsum(np.radians(turn))
+        legs = np.stack([np.cos(heading), np.sin(heading)], axis=1)  # leg i follows the turn at corner i
+        # Each leg must hold both corners' wall offsets and a straight part between them.
+        reach = (width / 2 + WALL_THICKNESS) * np.tan(np.radians(np.abs(turn)) / 2)
+        least = reach + np.roll(reach, -1) + CORNER_STRAIGHT
+        length = least + rng.uniform(0.5, 7.0, len(turn))
+        # Close the ring: the nearest lengths whose legs sum to zero (a least-squares projection).
+        a = legs.T
+        length = length - a.T @ np.linalg.solve(a @ a.T, a @ length)
+        if (length < least).any():
+            continue
+        # Corner i starts leg i; the last leg ends back at corner 0.
+        corners = np.concatenate([[np.zeros(2)], np.cumsum(legs * length[:, None], axis=0)])[:-1]
+        if _fits(corners, width) and length.sum() <= 60.0:
+            return corners - corners.min(axis=0) + 1.0
+    raise RuntimeError("no random ring fits the rules in 10,000 draws")  # never seen; a bug if it happens
+
+
+def _draw_turns(rng, rectilinear: bool) -> np.ndarray | None:
+    """Signed turns (degrees) that sum to one full left turn, or None if a draw missed the ranges."""
+    if rectilinear:
+        right = int(rng.integers(0, 3))
+        turn = np.array([90.0] * (4 + right) + [-90.0] * right)
+    else:
+        n = int(rng.integers(4, 8))
+        right = int(rng.integers(0, 3)) if n >= 5 else 0
+        low, high = 180.0 - CORNER_ANGLE[1], 180.0 - CORNER_ANGLE[0]
+        negative = rng.uniform(low, high, right)
+        positive = rng.uniform(low, high, n - right)
+        positive *= (360.0 + negative.sum()) / positive.sum()
+        if positive.min() < low or positive.max() > high:
+            return None
+        turn = np.concatenate([positive, -negative])
+    return rng.permutation(turn)
+
+
+def _fits(corners: np.ndarray, width: float) -> bool:
+    """Whether legs that do not share a corner keep two walls and ``SOLID_BETWEEN`` apart."""
+    n = len(corners)
+    apart = width + 2 * WALL_THICKNESS + SOLID_BETWEEN
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # they share corner 0
+            if _segment_gap(corners[i], corners[(i + 1) % n], corners[j], corners[(j + 1) % n]) < apart:
+                return False
+    return True
+
+
+# -- dead ends, obstacles and the route -----------------------------------------------------------
+def _features(rng, centre: np.ndarray, width: float, obstacles: bool, dead_ends: bool):
+    """Dead ends and obstacles in slots along the straight parts of the legs; the route through them."""
+    n = len(centre)
+    reach = (width / 2 + WALL_THICKNESS) * np.tan(np.radians(np.abs(turns(centre))) / 2)
+    ends: list[DeadEnd] = []
+    obs: list[Obstacle] = []
+    route: list[np.ndarray] = []
+    for i in range(n):
+        a, b = centre[i], centre[(i + 1) % n]
+        length = float(np.linalg.norm(b - a))
+        d = (b - a) / length
+        normal = np.array([-d[1], d[0]])
+        route.append(a)
+        straight_from, straight_to = reach[i] + 0.3, length - reach[(i + 1) % n] - 0.3
+        slots = int((straight_to - straight_from) // SLOT)
+        last_was_obstacle = False  # no two obstacles in a row: the route would have to slalom
+        for k in range(slots):
+            mid = straight_from + (k + 0.5) * SLOT + (straight_to - straight_from - slots * SLOT) / 2
+            roll = rng.random()
+            end = _dead_end(rng, centre, width, i, mid, ends) if dead_ends and roll < 0.3 and len(ends) < 2 else None
+            if end is not None:
+                ends.append(end)
+            elif obstacles and 0.3 <= roll < 0.8 and not last_was_obstacle:
+                obstacle, lateral = _obstacle(rng, width, a + mid * d, d, normal)
+                obs.append(obstacle)
+                route += [a + (mid - DETOUR) * d + lateral * normal, a + (mid + DETOUR) * d + lateral * normal]
+                last_was_obstacle = True
+                continue
+            last_was_obstacle = False
+    return tuple(ends), tuple(obs), np.asarray(route)
+
+
+def _dead_end(rng, centre: np.ndarray, width: float, leg: int, along: float, others: list[DeadEnd]):
+    """A dead end off ``leg`` at ``along`` that keeps clear of the rest of the ring, or None."""
+    n = len(centre)
+    side_width = float(rng.uniform(WIDTH[0], min(WIDTH[1], SLOT - 2 * WALL_THICKNESS - 0.6)))
+    depth = float(rng.uniform(1.5, 4.0))
+    for side in rng.permutation([1.0, -1.0]):
+        end = DeadEnd(leg, along, float(side), side_width, depth)
+        p, q = _dead_end_axis(centre, width, end)
+        ok = all(
+            _segment_gap(p, q, centre[j], centre[(j + 1) % n]) >= (side_width + width) / 2 + 2 * WALL_THICKNESS + SOLID_BETWEEN
+            for j in range(n) if j != leg
+        ) and all(
+            _segment_gap(p, q, *_dead_end_axis(centre, width, o)) >= (side_width + o.width) / 2 + 2 * WALL_THICKNESS + SOLID_BETWEEN
+            for o in others
+        )
+        if ok:
+            return end
+    return None
+
+
+def _dead_end_axis(centre: np.ndarray, width: float, end: DeadEnd) -> tuple[np.ndarray, np.ndarray]:
+    """The dead end's centre line, from the ring's wall face to its end wall's face."""
+    a, b = centre[end.leg], centre[(end.leg + 1) % len(centre)]
+    d = (b - a) / np.linalg.norm(b - a)
+    normal = end.side * np.array([-d[1], d[0]])
+    mouth = a + end.along * d + normal * width / 2
+    return mouth, mouth + normal * end.depth
+
+
+def _obstacle(rng, width: float, at: np.ndarray, d: np.ndarray, normal: np.ndarray) -> tuple[Obstacle, float]:
+    """An obstacle across the corridor at ``at``, and the route's lateral offset through its free gap."""
+    height = float(rng.uniform(*HEIGHT))
+    heading = math.atan2(d[1], d[0])
+    if rng.random() < 0.5:
+        radius = float(rng.uniform(0.15, 0.3))
+        half_across = radius
+        shape = dict(type="cylinder", radius=radius)
+    else:
+        size = (float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.3, 0.6)))
+        yaw = float(rng.uniform(0, math.pi / 2))
+        half_across = (size[0] * abs(math.sin(yaw)) + size[1] * abs(math.cos(yaw))) / 2  # yaw from the leg
+        shape = dict(type="box", size=size, yaw=heading + yaw)
+    room = width - 2 * half_across - MIN_GAP  # what the obstacle can leave besides the route's gap
+    if room < 0.02:  # too big for this corridor: shrink it to leave exactly the least gap and a little
+        scale = (width - MIN_GAP - 0.02) / (2 * half_across)
+        half_across *= scale
+        if shape["type"] == "cylinder":
+            shape["radius"] *= scale
+        else:
+            shape["size"] = (shape["size"][0] * scale, shape["size"][1] * scale)
+        room = 0.02
+    side = float(rng.choice([1.0, -1.0]))  # + left of the direction of travel
+    if room >= 0.6 and rng.random() < 1 / 3:  # mid-corridor: the route's gap on ``side``, the other >= 0.3 m
+        gap = float(rng.uniform(MIN_GAP, MIN_GAP + room - 0.3))
+        lateral_obstacle = side * (width / 2 - gap - half_across)
+        lateral_route = side * (width / 2 - gap / 2)
+    else:  # against the wall on ``side`` (0.01 m off it), the route through the gap beside it
+        lateral_obstacle = side * (width / 2 - 0.01 - half_across)
+        lateral_route = -side * (half_across + 0.005)
+    x, y = at + lateral_obstacle * normal
+    if shape["type"] == "cylinder":
+        obstacle = Obstacle("cylinder", (float(x), float(y)), height, radius=shape["radius"])
+    else:
+        obstacle = Obstacle("box", (float(x), float(y)), height, size=shape["size"], yaw=shape["yaw"])
+    return obstacle, lateral_route
+
+
+# -- walls ----------------------------------------------------------------------------------------
+def _walls(layout: Layout) -> list[Wall]:
+    """Both walls of every leg (their centre lines offset by half the width plus half a wall), cut
+    where a dead end opens, and each dead end's two side walls and end wall."""
+    centre, width, height, t = layout.centre, layout.width, layout.wall_height, WALL_THICKNESS
+    n = len(centre)
+    offset = width / 2 + t / 2
+    sides = {1.0: _offset(centre, offset), -1.0: _offset(centre, -offset)}
+    walls = []
+    for i in range(n):
+        a, b = centre[i], centre[(i + 1) % n]
+        d = (b - a) / np.linalg.norm(b - a)
+        for side, poly in sides.items():
+            start, end = poly[i], poly[(i + 1) % n]
+            pieces, from_ = [], start
+            for e in sorted((e for e in layout.dead_ends if e.leg == i and e.side == side), key=lambda e: e.along):
+                half = e.width / 2 + t / 2  # out to the dead end's side walls' centre lines
+                foot = start + (e.along - float(np.dot(start - a, d))) * d
+                pieces.append((from_, foot - half * d))
+                from_ = foot + half * d
+            pieces.append((from_, end))
+            walls += [_wall(p, q, height) for p, q in pieces]
+    for e in layout.dead_ends:
+        walls += _dead_end_walls(centre, width, e, height)
+    return walls
+
+
+def _dead_end_walls(centre: np.ndarray, width: float, end: DeadEnd, height: float) -> list[Wall]:
+    t = WALL_THICKNESS
+    a, b = centre[end.leg], centre[(end.leg + 1) % len(centre)]
+    d = (b - a) / np.linalg.norm(b - a)
+    normal = end.side * np.array([-d[1], d[0]])
+    foot = a + end.along * d
+    near, far = foot + normal * (width / 2 + t / 2), foot + normal * (width / 2 + end.depth + t / 2)
+    half = end.width / 2 + t / 2
+    return [_wall(near - half * d, far - half * d, height), _wall(near + half * d, far + half * d, height),
+            _wall(far - half * d, far + half * d, height)]
+
+
+def _wall(p: np.ndarray, q: np.ndarray, height: float) -> Wall:
+    return Wall((float(p[0]), float(p[1])), (float(q[0]), float(q[1])), WALL_THICKNESS, height)
 
 
 def _offset(poly: np.ndarray, distance: float) -> np.ndarray:
-    """The polygon offset by ``distance`` to the left of its edges (outwards is negative for CCW)."""
+    """The closed polyline offset by ``distance`` to the left of its legs (negative: to the right)."""
     n = len(poly)
     lines = []
     for i in range(n):
         a, b = poly[i], poly[(i + 1) % n]
         d = (b - a) / np.linalg.norm(b - a)
-        normal = np.array([-d[1], d[0]])
-        lines.append((a + distance * normal, d))
+        lines.append((a + distance * np.array([-d[1], d[0]]), d))
     out = []
     for i in range(n):
         (p1, d1), (p2, d2) = lines[i - 1], lines[i]
-        # intersection of p1 + t d1 and p2 + s d2
-        t = _cross(p2 - p1, d2) / _cross(d1, d2)
+        t = _cross(p2 - p1, d2) / _cross(d1, d2)  # where p1 + t d1 meets the line p2 + s d2
         out.append(p1 + t * d1)
     return np.asarray(out)
 
@@ -86,39 +365,19 @@ def _cross(a: np.ndarray, b: np.ndarray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
-def _walls(centre: np.ndarray, width: float) -> list[Wall]:
-    """Outer and inner walls whose faces are ``width / 2`` from the centre line."""
-    walls = []
-    offset = width / 2 + WALL_THICKNESS / 2
-    for poly in (_offset(centre, -offset), _offset(centre, offset)):
-        for i in range(len(poly)):
-            a, b = poly[i], poly[(i + 1) % len(poly)]
-            walls.append(Wall((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), WALL_THICKNESS, 1.0))
-    return walls
+def _segment_gap(p1, q1, p2, q2) -> float:
+    """Shortest distance between segments p1-q1 and p2-q2 (0 where they cross)."""
+    def point_segment(p, a, b):
+        ab = b - a
+        t = min(1.0, max(0.0, float(np.dot(p - a, ab) / np.dot(ab, ab))))
+        return float(np.linalg.norm(p - (a + t * ab)))
 
-
-def _obstacles_and_route(centre: np.ndarray, width: float, rng) -> tuple[np.ndarray, list[Obstacle]]:
-    """Put an obstacle against a wall on each long enough edge; the route steps aside for it."""
-    route, obstacles = [], []
-    n = len(centre)
-    for i in range(n):
-        a, b = centre[i], centre[(i + 1) % n]
-        route.append(a)
-        length = float(np.linalg.norm(b - a))
-        if length < 3.0:
-            continue
-        d = (b - a) / length
-        normal = np.array([-d[1], d[0]])
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        size = float(rng.uniform(0.35, min(0.6, width - 1.5)))
-        t = float(rng.uniform(0.4, 0.6)) * length
-        centre_xy = a + t * d + side * (width / 2 - size / 2) * normal
-        if rng.random() < 0.5:
-            obstacles.append(Obstacle("cylinder", (float(centre_xy[0]), float(centre_xy[1])), 0.5, radius=size / 2))
-        else:
-            obstacles.append(Obstacle("box", (float(centre_xy[0]), float(centre_xy[1])), 0.5, size=(size, size),
-                                      yaw=float(rng.uniform(0, math.pi / 2))))
-        lateral = -side * size / 2  # the middle of the free gap beside the obstacle
-        for u in (t - 1.0, t + 1.0):
-            route.append(a + u * d + lateral * normal)
-    return np.asarray(route), obstacles
+    p1, q1, p2, q2 = map(np.asarray, (p1, q1, p2, q2))
+    r, s = q1 - p1, q2 - p2
+    denom = _cross(r, s)
+    if denom != 0:
+        t, u = _cross(p2 - p1, s) / denom, _cross(p2 - p1, r) / denom
+        if 0 <= t <= 1 and 0 <= u <= 1:
+            return 0.0
+    return min(point_segment(p1, p2, q2), point_segment(q1, p2, q2), point_segment(p2, p1, q1),
+               point_segment(q2, p1, q1))

@@ -1,0 +1,156 @@
+"""Random worlds: what buildings have (both directions, right-hand corners, widths, corner angles,
+dead ends, obstacles anywhere across the corridor, heights), checked over many seeds on the built
+world, and that the expert laps them in the pybullet env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from torchrl_explore.envs import CorridorEnv
+from torchrl_explore.teleop import Expert
+from torchrl_explore.worlds import Route, clearance, parse_world
+from torchrl_explore.worlds.generate import (
+    CORNER_ANGLE,
+    HEIGHT,
+    MIN_GAP,
+    WALL_THICKNESS,
+    WIDTH,
+    build_world,
+    random_layout,
+    random_world,
+)
+
+SEEDS = range(80)
+
+
+@pytest.fixture(scope="module")
+def drawn():
+    """(layout, world) of each seed."""
+    return [(layout, build_world(layout)) for layout in (random_layout(np.random.default_rng(s)) for s in SEEDS)]
+
+
+def test_worlds_are_valid_and_seeded(drawn):
+    assert random_world(np.random.default_rng(5)) == drawn[5][1]
+    assert len({w.route for _, w in drawn}) == len(drawn)
+    for _, world in drawn:
+        assert world.loop and parse_world(world.to_dict()) == world
+    assert any(world.obstacles for _, world in drawn) and any(not world.obstacles for _, world in drawn)
+    plain = random_layout(np.random.default_rng(9), obstacles=False, dead_ends=False)  # seed 9 has both
+    assert drawn[9][0].obstacles and drawn[9][0].dead_ends and not plain.obstacles and not plain.dead_ends
+
+
+def test_both_directions_right_and_left_hand_corners_and_the_angle_range(drawn):
+    layouts = [layout for layout, _ in drawn]
+    assert {layout.clockwise for layout in layouts} == {True, False}
+    # Non-convex rings: corners that turn against the ring's direction, in rings of both directions.
+    against = [layout.clockwise for layout in layouts if (np.sign(layout.turns) != np.sign(layout.turns.sum())).any()]
+    assert True in against and False in against
+    angles = np.concatenate([layout.corner_angles() for layout in layouts])
+    assert angles.min() >= CORNER_ANGLE[0] - 1e-6 and angles.max() <= CORNER_ANGLE[1] + 1e-6
+    assert angles.min() < 70 and angles.max() > 140  # the whole range is drawn, not just rectangles
+    assert any(layout.rectilinear for layout in layouts) and not all(layout.rectilinear for layout in layouts)
+    for layout, world in drawn:  # one simple ring (its turns add up to one full turn), its route on the centre line
+        assert abs(layout.turns.sum()) == pytest.approx(360.0)
+        assert all(Route.of(world).project(c).lateral == pytest.approx(0.0, abs=1e-9) for c in layout.centre)
+
+
+def test_widths_and_heights_span_their_ranges(drawn):
+    widths = [layout.width for layout, _ in drawn]
+    assert WIDTH[0] <= min(widths) < 1.6 and 2.4 < max(widths) <= WIDTH[1]
+    walls = [w.height for _, world in drawn for w in world.walls]
+    things = [o.height for _, world in drawn for o in world.obstacles]
+    for heights in (walls, things):
+        assert HEIGHT[0] <= min(heights) < 0.6 and 1.7 < max(heights) <= HEIGHT[1]
+
+
+def test_the_route_keeps_half_the_least_gap_from_everything(drawn):
+    """Every passage the route takes, beside obstacles and round corners, is at least 0.9 m wide."""
+    for layout, world in drawn:
+        route = Route.of(world)
+        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length, 0.05))
+        assert nearest >= MIN_GAP / 2 - 1e-3, world.description
+
+
+def _free_runs(world, centre, direction, half: float) -> list[float]:
+    """Lengths (metres) of the free stretches of the line ``centre`` ± ``half`` ``direction``."""
+    step, runs, run = 0.01, [], 0
+    for u in np.arange(-half + step / 2, half, step):
+        if clearance(world, centre + u * direction) > 0:
+            run += 1
+        elif run:
+            runs, run = runs + [run * step], 0
+    return runs + [run * step] if run else runs
+
+
+def _leg_frame(layout, xy):
+    """The foot of ``xy`` on the nearest leg of the centre line, and that leg's left normal."""
+    n = len(layout.centre)
+    legs = [(layout.centre[i], layout.centre[(i + 1) % n]) for i in range(n)]
+
+    def distance(leg):
+        a, b = leg
+        t = np.clip(np.dot(xy - a, b - a) / np.dot(b - a, b - a), 0, 1)
+        return float(np.linalg.norm(xy - (a + t * (b - a))))
+
+    a, b = min(legs, key=distance)
+    d = (b - a) / np.linalg.norm(b - a)
+    return a + np.dot(xy - a, d) * d, np.array([-d[1], d[0]])
+
+
+def test_obstacles_stand_against_either_wall_or_in_mid_corridor(drawn):
+    kinds = set()
+    for layout, world in drawn:
+        for obstacle in world.obstacles:
+            xy = np.asarray(obstacle.center)
+            foot, normal = _leg_frame(layout, xy)
+            # Wall face to wall face; a sliver under 0.1 m (an obstacle set 1 cm off its wall) is no gap.
+            runs = [r for r in _free_runs(world, foot, normal, layout.width / 2) if r >= 0.1]
+            assert max(runs) >= MIN_GAP - 0.02, (world.description, obstacle, runs)
+            kinds.add("mid" if len(runs) == 2 else "left" if np.dot(xy - foot, normal) > 0 else "right")
+    assert kinds == {"left", "right", "mid"}
+
+
+def test_dead_ends_open_off_the_ring_and_end_in_a_wall(drawn):
+    from torchrl_explore.worlds.generate import _dead_end_axis
+
+    ends = 0
+    for layout, world in drawn:
+        for end in layout.dead_ends:
+            mouth, far = _dead_end_axis(layout.centre, layout.width, end)
+            axis = (far - mouth) / end.depth
+            across = np.array([-axis[1], axis[0]])
+            # Open: the side corridor's own width is free along it, from the ring's wall line on.
+            for u in (0.05, end.depth / 2, end.depth - 0.3):
+                assert clearance(world, mouth + u * axis) == pytest.approx(min(end.width / 2, end.depth - u), abs=0.02)
+                assert _free_runs(world, mouth + u * axis, across, end.width / 2 + WALL_THICKNESS) == [
+                    pytest.approx(end.width, abs=0.02)]
+            # Closed: the end wall stands right behind its face.
+            assert clearance(world, far + 0.5 * WALL_THICKNESS * axis) < 0
+            ends += 1
+    assert ends >= 10
+
+
+def _expert_laps(seed: int) -> None:
+    world = random_world(np.random.default_rng(seed))
+    env = CorridorEnv(world, max_episode_steps=2000)
+    _, info = env.reset(seed=0)
+    expert, length = Expert(world), env.route.length
+    for _ in range(2000):
+        _, _, terminated, _, info = env.step(expert.act(info["pose"]))
+        assert not terminated, (seed, world.description, info)
+        if info["progress"] >= length:
+            break
+    env.close()
+    assert info["laps"] == 1, (seed, world.description, info)
+
+
+@pytest.mark.parametrize("seed", [0, 9, 11, 34])  # a plain, a dead-end, a narrowest-gap and a 1.4 m world with obstacles
+def test_expert_laps_generated_worlds(seed):
+    _expert_laps(seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(100, 160))
+def test_expert_laps_generated_worlds_sweep(seed):
+    _expert_laps(seed)
