@@ -98,6 +98,8 @@ def test_dds_samples_are_the_cdr_bytes_of_the_ros2_messages(store):
             == bytes(ts.serialize_cdr(ros_stamped, "geometry_msgs/msg/TwistStamped")))
     back = dds.Image.deserialize(bytes(ts.serialize_cdr(ros_image, "sensor_msgs/msg/Image")))
     assert back == ours and isinstance(back.data, bytes) and dds.FAST_IMAGES
+    assert not dds.uint8_sequence_as_bytes(dds.Image, "no_such_field")  # refused, and nothing changed:
+    assert dds.Image.deserialize(ours.serialize()) == ours
 
 
 def test_ros2_topic_and_type_names():

@@ -25,7 +25,8 @@ def _add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="policy file (RUN/policy.pt) or the name of a shipped policy (circular_corridor)")
     parser.add_argument("--depth-topic", default=_TOPICS.depth,
                         help="sensor_msgs/Image depth frames, 16UC1 mm or 32FC1 m; 640x480, 320x240 or 160x120")
-    parser.add_argument("--cmd-vel-topic", default=_TOPICS.cmd_vel, help="where the velocity commands go")
+    parser.add_argument("--cmd-vel-topic", default=_TOPICS.cmd_vel,
+                        help="where the velocity commands go (drive-bag: also where the recorded teleop is read)")
     parser.add_argument("--stamped", action="store_true",
                         help="geometry_msgs/TwistStamped commands (ROS 2 Jazzy's Turtlebot stack) instead of Twist")
     parser.add_argument("--fov", type=float, default=_DRIVE.horizontal_fov_deg,

@@ -38,7 +38,6 @@ try:  # the one place cyclonedds is imported: the node takes its entities from h
     from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.idl import IdlStruct
-    from cyclonedds.idl._machinery import BytesMachine
     from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32
     from cyclonedds.internal import InvalidSample
     from cyclonedds.pub import DataWriter
@@ -52,8 +51,8 @@ except ImportError as exc:  # tested in a subprocess with the package hidden
 
 #: DDS topic prefix of ROS 2 topics.
 ROS_TOPIC_PREFIX = "rt"
-#: A Cyclone DDS configuration that keeps all traffic on this machine: the loopback interface, no
-#: multicast, discovery by unicast to 127.0.0.1 (``CYCLONEDDS_URI``). For trying the node against
+#: A Cyclone DDS configuration that keeps all traffic on this machine: the loopback interface (``lo``,
+#: its Linux name), no multicast, discovery by unicast to 127.0.0.1 (``CYCLONEDDS_URI``). For trying the node against
 #: the simulator on one machine, and for the tests.
 LOOPBACK_CONFIG = (
     '<CycloneDDS><Domain id="any">'
@@ -147,25 +146,29 @@ def uint8_sequence_as_bytes(struct: type, field: str) -> bool:
     Returns:
         Whether the fast path is in place.
     """
-    idl = struct.__idl__
-    idl.populate()
-    machines = (idl.v1_machine, idl.v2_machine)
     try:
-        sample = struct.__idl__.v1_machine.default_initialize()
-        setattr(sample, field, [1, 2, 3])
-        expected = sample.serialize()
+        from cyclonedds.idl._machinery import BytesMachine
+
+        idl = struct.__idl__
+        idl.populate()
+        machines = (idl.v1_machine, idl.v2_machine)
         original = [m.members_machines[field] for m in machines]
-        for m in machines:
-            m.members_machines[field] = BytesMachine()
+        sample = idl.v1_machine.default_initialize()
+    except (ImportError, AttributeError, KeyError, TypeError):
+        return False
+    setattr(sample, field, [1, 2, 3])
+    expected = sample.serialize()
+    for m in machines:
+        m.members_machines[field] = BytesMachine()
+    try:
         setattr(sample, field, b"\x01\x02\x03")
         if sample.serialize() == expected and getattr(struct.deserialize(expected), field) == b"\x01\x02\x03":
             return True
-        for m, machine in zip(machines, original):
-            m.members_machines[field] = machine
-    except (AttributeError, KeyError, TypeError):
+    except Exception:  # whichever way the swapped serialiser fails, the declared one comes back
         pass
+    for m, machine in zip(machines, original):
+        m.members_machines[field] = machine
     return False
-
 
 #: Whether :class:`Image` frames (de)serialise at memory speed (see :func:`uint8_sequence_as_bytes`).
 FAST_IMAGES = uint8_sequence_as_bytes(Image, "data")
