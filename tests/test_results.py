@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -12,12 +13,14 @@ from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor
 from torchrl_explore.control.results import markdown_table, own_world, policy_group, summarise
+from torchrl_explore.control.shipped import SHIPPED_POLICIES, policy_path, shipped_policy_names
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
 
-def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5):
-    return {"score": score, "steps": steps, "cause": cause, "distance": 0.0, "laps": laps, "route_fraction": fraction}
+def _episode(score, steps, cause="time_limit", laps=0, fraction=0.5, progress=1.0, loop=True):
+    return {"score": score, "steps": steps, "cause": cause, "distance": 1.0, "laps": laps, "route_fraction": fraction,
+            "progress": progress, "loop": loop}
 
 
 def test_policy_group_drops_the_seed_suffix():
@@ -33,21 +36,25 @@ def test_summary_is_mean_and_std_over_seeds_of_each_seeds_mean():
          "episodes": [_episode(10, 10), _episode(0, 4, "min_depth")]},           # seed mean score 5
         {"group": "g", "world": "ring", "loop": True, "max_steps": 10,
          "episodes": [_episode(15, 10, laps=1), _episode(15, 10, laps=1)]},       # seed mean score 15
+        {"group": "g", "world": "ring", "loop": True, "max_steps": 10,             # survived, but circled
+         "episodes": [_episode(10, 10, progress=0.2), _episode(10, 10, progress=-0.4)]},
         {"group": "h", "world": "dead_end", "loop": False, "max_steps": 10,
-         "episodes": [_episode(-20, 30, "min_depth", fraction=0.95), _episode(-45, 5, "min_depth", fraction=0.1)]},
+         "episodes": [_episode(-20, 30, "min_depth", fraction=0.95, loop=False),
+                      _episode(-45, 5, "min_depth", fraction=0.1, loop=False)]},
     ]
     rows = {(r["group"], r["world"]): r for r in summarise(reports)}
     ring = rows["g", "ring"]
-    assert ring["seeds"] == 2
-    assert ring["score"] == pytest.approx((10.0, 5.0))
-    assert ring["steps"] == pytest.approx((8.5, 1.5))
-    assert ring["laps"] == pytest.approx((0.5, 0.5))
-    assert ring["goal"] == (3, 4) and ring["goal_name"] == "survived"
+    assert ring["seeds"] == 3
+    assert ring["score"] == pytest.approx((10.0, (50 / 3) ** 0.5))
+    assert ring["steps"] == pytest.approx((9.0, 2 ** 0.5))
+    assert ring["laps"] == pytest.approx((1 / 3, (2 / 9) ** 0.5))
+    assert ring["goal"] == (3, 6) and ring["goal_name"] == "survived" and ring["circling"] == 2
     dead_end = rows["h", "dead_end"]
     assert dead_end["goal"] == (1, 2) and dead_end["goal_name"] == "reached end"
     table = markdown_table(summarise(reports))
-    assert "| g | ring | 2 | 10 ± 5 | 8 ± 2 | 0.5 ± 0.5 | 3/4 survived 10 steps | 1 min_depth |" in table
-    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 1 min_depth |" in table
+    assert ("| g | ring | 3 | 10 ± 4 | 9 ± 1 | 0.3 ± 0.5 | 3/6 survived 10 steps, no circling | 2 "
+            "| 2 circling, 1 min_depth |") in table
+    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 0 | 1 min_depth |" in table
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +80,17 @@ def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_polic
     assert len(lines) == 3 and lines[2].startswith("| straight-tuned | straight_corridor | 2 |")
     for seed in (0, 1):
         assert (tmp_path / "pictures" / f"straight-tuned-s{seed}-straight_corridor.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluate_with_kinect_noise_names_it_in_the_report_and_the_table(seed_policies, tmp_path, capsys):
+    report, table = tmp_path / "eval.json", tmp_path / "table.md"
+    assert cli_main(["evaluate", "--policy", str(seed_policies[0]), "--episodes", "1", "--max-steps", "3",
+                     "--depth-noise", "kinect", "--json", str(report), "--markdown", str(table)]) == 0
+    assert json.loads(report.read_text())["depth_noise"] == "kinect"
+    assert table.read_text().splitlines()[2].startswith("| straight-tuned | straight_corridor (kinect noise) | 1 |")
+    with pytest.raises(SystemExit):
+        cli_main(["evaluate", "--policy", str(seed_policies[0]), "--depth-noise", "gaussian"])
+    assert "invalid choice: 'gaussian'" in capsys.readouterr().err
 
 
 def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_policies, write_world):
@@ -110,12 +128,12 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
     assert not (tmp_path / "x.pt").exists()
 
 
-SHIPPED = sorted((Path(__file__).parents[1] / "data" / "policies").rglob("*.pt"))
+SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
-    """Each data/policies file loads, is at most 20 MB, names the world it was trained on, and
+    """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
     drives its world's first 60 steps without a crash (its full evaluation: README, Results)."""
     from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
     from torchrl_explore.envs import CorridorEnv
@@ -131,3 +149,20 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
         assert episode.route_fraction >= 0.9, episode
     else:
         assert episode.cause == "time_limit", episode
+
+
+def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path, capsys):
+    assert len(SHIPPED) == 10 and shipped_policy_names()[:4] == ["circular_corridor", "circular_corridor-s1",
+                                                                 "circular_corridor-s2", "complex_world"]
+    assert policy_path("complex_world-s2") == SHIPPED_POLICIES / "seeds" / "complex_world-s2.pt"
+    assert policy_path(SHIPPED[0]) == SHIPPED[0]
+    out = tmp_path / "eval.json"
+    assert cli_main(["evaluate", "--policy", "straight_corridor", "--episodes", "1", "--max-steps", "3",
+                     "--start", "fixed", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["world"] == "straight_corridor" and Path(report["policy"]) == SHIPPED_POLICIES / "straight_corridor.pt"
+    capsys.readouterr()
+    assert cli_main(["evaluate", "--policy", "circular_coridor"]) == 2
+    err = capsys.readouterr().err
+    assert "circular_coridor does not exist, and it is not the name of a shipped policy (circular_corridor," in err
+    assert cli_main(["evaluate", "--policy", "runs/circular_corridor"]) == 2  # a path is never taken for a name

@@ -58,15 +58,16 @@ def _evaluate(args) -> None:
 
     torch.set_num_threads(args.threads)
     reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start,
-                            plot_dir=args.plot)
+                            plot_dir=args.plot, depth_noise=None if args.depth_noise == "none" else args.depth_noise)
     for report in reports:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
             print(f"  episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
-                  f"distance {ep['distance']:.2f} m, laps {ep['laps']}")
-        survived = sum(ep["cause"] == "time_limit" for ep in report["episodes"])
+                  f"distance {ep['distance']:.2f} m, progress {ep['progress']:.2f} m, laps {ep['laps']}, "
+                  f"{ep['outcome']}")
+        goals = sum(ep["outcome"] == "goal" for ep in report["episodes"])
         print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
-              f"{survived}/{len(report['episodes'])} survived {args.max_steps} steps")
+              f"{goals}/{len(report['episodes'])} met the goal")
     table = markdown_table(summarise(reports))
     print(table)
     if args.json:
@@ -175,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "row per policy group (file names that differ only by a -s<seed> suffix) "
                                     "and world: mean ± std over the seeds.")
     ev.add_argument("--policy", required=True, nargs="+",
-                    help="policy files: RUN/policy.pt, data/policies/<world>.pt, data/policies/seeds/*.pt")
+                    help="policy files (RUN/policy.pt) or names of shipped policies (circular_corridor, "
+                         "complex_world-s1, ...: torchrl_explore/data/policies)")
     ev.add_argument("--world", nargs="*", default=[],
                     help="built-in names, world files or 'random' (default: each policy's own training world)")
     ev.add_argument("--episodes", type=int, default=5)
@@ -183,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i")
     ev.add_argument("--start", choices=("fixed", "jitter", "route"), default="jitter",
                     help="start poses: the world's own, jittered (default), or anywhere on the route")
+    ev.add_argument("--depth-noise", choices=("none", "kinect"), default="none",
+                    help="corrupt every frame the policy sees: 'kinect' is the axial noise and missing "
+                         "pixels of perception training, seeded per episode (default: exact frames)")
     ev.add_argument("--json", help="write the per-episode report(s) here")
     ev.add_argument("--markdown", help="write the results table here")
     ev.add_argument("--plot", metavar="DIR", help="draw each policy's episodes over each world's map into DIR")
@@ -212,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision)")
     export.add_argument("policy", help="RUN/policy.pt or RUN/policy_best.pt")
-    export.add_argument("out", help="where to write it, e.g. data/policies/<world>.pt")
+    export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
     export.set_defaults(func=_export_policy)
 
@@ -247,8 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--json", help="also write the summary here as JSON")
     info.add_argument("--strip", help="write a PNG strip of labelled frames of the first file here")
     info.set_defaults(func=_dataset_info)
-    imp = dataset.add_parser("import", help="convert a ROS 2 bag (.mcap) into a labelled dataset")
-    imp.add_argument("bag", help="the bag's .mcap file")
+    imp = dataset.add_parser("import", help="convert a ROS 2 bag (folder or .mcap) into a labelled dataset")
+    imp.add_argument("bag", help="the bag: a ros2 bag record folder (metadata.yaml + .mcap files) or one .mcap file")
     imp.add_argument("--out", required=True, help="the .mcap dataset to write")
     imp.add_argument("--depth-topic", default="/camera/depth/image_raw", help="sensor_msgs/Image, 16UC1 or 32FC1")
     imp.add_argument("--cmd-vel-topic", default="/cmd_vel", help="geometry_msgs/Twist, labels when there are no commands")
@@ -258,6 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--max-age", type=float, default=0.5, help="older commands are stale: frame dropped, s")
     imp.add_argument("--min-speed", type=float, default=0.01, help="slower without a turn is stopped: dropped, m/s")
     imp.set_defaults(func=_dataset_import)
+
+    from .deploy.cli import add_drive_arguments, add_drive_bag_arguments, drive_bag_main, drive_main
+
+    drive_bag = sub.add_parser("drive-bag", help="replay a robot's ROS 2 bag through a policy: its commands, "
+                                                 "Q-values and agreement with the recorded teleop")
+    add_drive_bag_arguments(drive_bag)
+    drive_bag.set_defaults(func=drive_bag_main)
+    drive = sub.add_parser("drive", help="drive a robot: a ROS 2-compatible node over Cyclone DDS (depth in, "
+                                         "cmd_vel out, stops when unsafe); needs the [ros2] extra")
+    add_drive_arguments(drive)
+    drive.set_defaults(func=drive_main)
     return parser
 
 

@@ -15,6 +15,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..envs import CorridorEnv
+from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 
 
 class GreedyPolicy:
@@ -44,6 +45,19 @@ class GreedyPolicy:
             return int(self.actor(td)["action"])
 
 
+REACHED_END = 0.9
+"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
+robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
+MIN_PROGRESS_RATIO = 0.5
+"""A loop episode that survives the time limit meets the goal only if its route progress is at
+least this share of the distance it drove; below it, the robot was circling (a policy that always
+turns left survives 1,000 steps on a 0.42 m circle in a 2.4 m corridor with a progress near 0)."""
+GOAL = "goal"
+"""The :func:`outcome` of an episode that met its world's goal."""
+CIRCLING = "circling"
+"""The :func:`outcome` of an episode that ran to the time limit with too little route progress."""
+
+
 @dataclass
 class Episode:
     """One test episode: the paper's score is the sum of rewards."""
@@ -55,28 +69,78 @@ class Episode:
     laps: int
     route_fraction: float = 0.0
     """Progress along the route over its length: >= 1 a full lap (loops), or the end reached."""
+    progress: float = 0.0
+    """Route progress, metres (signed: negative is against the route's direction)."""
+    loop: bool = True
+    """Whether the episode's world is a loop (its goal: survive and progress) or an open route
+    (its goal: reach the end)."""
     trajectory: list = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
-        """The JSON form used by ``evaluate --json`` (no trajectory)."""
+        """The JSON form used by ``evaluate --json`` (no trajectory), with the :func:`outcome`."""
         d = asdict(self)
         d.pop("trajectory")
+        d["outcome"] = outcome(self)
         return d
 
+    @classmethod
+    def from_summary(cls, d: dict) -> "Episode":
+        """An episode back from its :meth:`summary` (the derived ``outcome`` is dropped)."""
+        return cls(**{k: v for k, v in d.items() if k != "outcome"})
 
-def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None) -> Episode:
-    """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass."""
+
+def outcome(episode: Episode) -> str:
+    """:data:`GOAL` if the episode met its world's goal, else how it missed it.
+
+    Loops: the goal is surviving the time limit with a route progress (either way round) of at
+    least :data:`MIN_PROGRESS_RATIO` times the distance driven; an open route: reaching
+    :data:`REACHED_END` of it. A miss is named by the episode's end cause (``min_depth``,
+    ``wall_contact``, ``stuck``, ``no_progress``, ...), or ``circling`` for an episode that ran
+    to the time limit without that progress.
+    """
+    if not episode.loop and episode.route_fraction >= REACHED_END:
+        return GOAL
+    if episode.cause != "time_limit":
+        return episode.cause
+    if abs(episode.progress) < MIN_PROGRESS_RATIO * episode.distance:
+        return CIRCLING
+    return GOAL if episode.loop else "time_limit"  # an open route wandered without reaching the end
+
+
+def goal_met(episode: Episode) -> bool:
+    """Whether the episode met its world's goal (see :func:`outcome`)."""
+    return outcome(episode) == GOAL
+
+
+def rank_episodes(episodes: list[Episode]) -> tuple[int, float]:
+    """How good a set of test episodes is, for choosing the best weights: (goals met, mean score).
+
+    Compared as a tuple, goals first: weights whose episodes circle to the time limit score as
+    many points as weights that drive round, but meet no goal, so they rank below any that do.
+    """
+    return sum(goal_met(e) for e in episodes), sum(e.score for e in episodes) / len(episodes)
+
+
+def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None,
+                depth_noise: KinectNoise | None = None) -> Episode:
+    """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass.
+
+    With ``depth_noise``, the policy sees every frame corrupted by that sensor model (seeded
+    ``seed``, so an episode repeats exactly); the env's own rules read the exact frame.
+    """
     obs, info = env.reset(seed=seed)
+    see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
     score, trajectory = 0.0, [_xy(info)]
     for step in range(1, max_steps + 1):
-        obs, reward, terminated, truncated, info = env.step(policy(obs["depth"]))
+        obs, reward, terminated, truncated, info = env.step(policy(see(obs["depth"])))
         score += float(reward)
         trajectory.append(_xy(info))
         if terminated or truncated:
             break
     cause = info["cause"] or "time_limit"  # cut off by max_steps: it survived
     return Episode(score, step, cause, float(info["distance"]), int(info["laps"]),
-                   float(info["progress"]) / env.route.length, trajectory)
+                   route_fraction=float(info["progress"]) / env.route.length, progress=float(info["progress"]),
+                   loop=env.world.loop, trajectory=trajectory)
 
 
 def _xy(info: dict) -> tuple[float, float]:
@@ -85,11 +149,12 @@ def _xy(info: dict) -> tuple[float, float]:
 
 
 def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int,
-                      progress: bool = False) -> list[Episode]:
-    """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts."""
+                      progress: bool = False, depth_noise: KinectNoise | None = None) -> list[Episode]:
+    """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts
+    (and the same ``depth_noise``, see :func:`run_episode`)."""
     from tqdm import tqdm
 
-    return [run_episode(env, policy, max_steps, seed=seed + i)
+    return [run_episode(env, policy, max_steps, seed=seed + i, depth_noise=depth_noise)
             for i in tqdm(range(episodes), desc=f"evaluate {env.world.name}", unit="episode", disable=not progress)]
 
 
@@ -98,14 +163,16 @@ def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: in
 
     Collected once per run (seeded): uniform points of the route with up to 0.2 rad of heading
     noise, whatever the env's own start mode, so that the set covers straight parts, corners and
-    obstacles alike.
+    obstacles alike. Where the env's world varies (a list of worlds, ``"random"``), each state's
+    reset is seeded ``seed + i`` and the point is taken on the route of the world that reset draws,
+    so the set is the same in every run of a seed whatever the env did before. (The env's RNG is
+    reseeded then; test episodes seed their own resets.)
     """
     rng = np.random.default_rng(seed)
     frames = []
-    for _ in range(n):
-        x, y, yaw = env.route.point_at(float(rng.uniform(0, env.route.length)))
-        yaw += float(rng.uniform(-0.2, 0.2))
-        obs, _ = env.reset(options={"pose": (x, y, yaw)})
+    for i in range(n):
+        where = {"route_fraction": float(rng.uniform(0, 1)), "yaw_offset": float(rng.uniform(-0.2, 0.2))}
+        obs, _ = env.reset(seed=seed + i if env.varying_world else None, options=where)
         frames.append(policy.features(obs["depth"]))
     return torch.stack(frames)
 
@@ -118,20 +185,29 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
 
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
-                    start: str = "jitter", progress: bool = True, trajectories: bool = False) -> dict:
+                    start: str = "jitter", progress: bool = True, trajectories: bool = False,
+                    depth_noise: str | None = None) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
     ("jitter" by default, so that the episodes differ; "fixed" repeats one start). With
-    ``trajectories`` the report also holds each episode's (x, y) path.
+    ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
+    of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
+    missing pixels of perception training on every frame the policy sees), or None.
     """
+    if depth_noise is not None and depth_noise not in DEPTH_NOISE:
+        raise ValueError(f"depth_noise must be one of {sorted(DEPTH_NOISE)} or None, got {depth_noise!r}")
+    if episodes < 1 or max_steps < 1:
+        raise ValueError(f"evaluate needs at least 1 episode of at least 1 step, got episodes={episodes}, "
+                         f"max_steps={max_steps}")
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)
     env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
     policy = GreedyPolicy(perception, actor)
     try:
-        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress)
+        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress,
+                                    depth_noise=DEPTH_NOISE.get(depth_noise))
     finally:
         env.close()
     n = len(results)
@@ -142,6 +218,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
         "trained_on": meta["world"],
         "start": start,
         "max_steps": max_steps,
+        "depth_noise": depth_noise,
         "episodes": [r.summary() for r in results],
         "mean_score": sum(r.score for r in results) / n,
         "mean_steps": sum(r.steps for r in results) / n,

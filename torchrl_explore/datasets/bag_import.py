@@ -1,4 +1,5 @@
-"""Import of a real robot's ROS 2 bag (MCAP storage) into a teleop dataset.
+"""Import of a real robot's ROS 2 bag (MCAP storage: a ``ros2 bag record`` folder or one ``.mcap`` file)
+into a teleop dataset.
 
 The bag needs a depth image topic and either labels (``/teleop/command``, UInt8) or velocity
 commands (``/cmd_vel``, Twist). Each depth frame is
@@ -73,12 +74,22 @@ def reduce_depth(depth: np.ndarray, height: int, width: int) -> np.ndarray:
     h, w = depth.shape
     if h < height or w < width:
         raise ValueError(f"cannot enlarge a {w}x{h} depth frame to {width}x{height}")
-    rows, cols = (np.arange(height) * h) // height, (np.arange(width) * w) // width
     valid = np.isfinite(depth)
-    total = np.add.reduceat(np.add.reduceat(np.where(valid, depth, 0.0), rows, axis=0), cols, axis=1)
-    count = np.add.reduceat(np.add.reduceat(valid.astype(np.int32), rows, axis=0), cols, axis=1)
+    values, ones = np.where(valid, depth, np.float32(0)), valid.astype(np.float32)
+    if h % height == 0 and w % width == 0:  # whole blocks (640 x 480, 320 x 240): strided sums, 4x faster
+        total, count = (_whole_block_sums(a, h // height, w // width) for a in (values, ones))
+    else:
+        rows, cols = (np.arange(height) * h) // height, (np.arange(width) * w) // width
+        total, count = (np.add.reduceat(np.add.reduceat(a, rows, axis=0), cols, axis=1) for a in (values, ones))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, total / count, np.nan).astype(np.float32)
+
+
+def _whole_block_sums(a: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Sums over ``rows`` x ``cols`` blocks of an array whose shape they divide (one strided add per
+    row and column offset, which numpy vectorises; ``reduceat`` along rows does not)."""
+    by_rows = sum(a[i::rows] for i in range(rows))
+    return sum(by_rows[:, j::cols] for j in range(cols))
 
 
 def label_of_twist(linear: float, angular: float, config: ImportConfig) -> int | None:
@@ -111,10 +122,11 @@ class _Timeline:
 
 def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportConfig = ImportConfig(),
                progress: bool = True) -> dict:
-    """Convert a ROS 2 bag (a ``.mcap`` file) into a labelled teleop dataset at ``out``.
+    """Convert a ROS 2 bag into a labelled teleop dataset at ``out``.
 
     Args:
-        bag: the bag's ``.mcap`` file.
+        bag: a ``ros2 bag record`` folder (``metadata.yaml`` and its ``.mcap`` storage files, read in
+            the order it lists them as one recording) or one ``.mcap`` file.
         out: the ``.mcap`` dataset to write.
         config: topics, labelling and resizing settings.
         progress: show a tqdm bar over the frames.
@@ -124,7 +136,8 @@ def import_bag(bag: str | os.PathLike, out: str | os.PathLike, config: ImportCon
         ``label_source`` (the topic the labels came from), ``labels`` (name -> count).
 
     Raises:
-        DatasetError: the bag is not MCAP or is corrupt, lacks the depth topic or any command
+        DatasetError: the bag is not MCAP or is corrupt, is a folder that is not a readable bag (see
+            :func:`~.bag_folder.bag_storage_files`), lacks the depth topic or any command
             topic, has a topic of the wrong type, a depth encoding other than 16UC1 / 32FC1,
             frames smaller than the output, or no frame with a fresh command. ``out`` is then
             left as it was.

@@ -37,7 +37,7 @@ class EnvConfig:
     step_reward: float = 1.0
     """Reward of every move that does not end the episode."""
     crash_reward: float = -50.0
-    """Reward of the move that ends the episode by a crash or by getting stuck."""
+    """Reward of the move that ends the episode by a crash, by getting stuck or by making no progress."""
     reward: str = "paper"
     """"paper": ``step_reward`` for every move (Table 2). "progress": ``step_reward`` times the
     step's progress along the route over a straight step's length (1 for a full step along the
@@ -49,6 +49,14 @@ class EnvConfig:
     """The robot is stuck when it moved less than ``stuck_distance`` over this many steps."""
     stuck_distance: float = 0.02
     """Metres; see ``stuck_steps``."""
+    no_progress_steps: int = 0
+    """End the episode (``crash_reward``, terminated, cause ``"no_progress"``) once this many steps
+    in a row have added no new ``no_progress_distance`` of route progress, either way round:
+    a robot circling in a corridor wide enough for it moves, so ``stuck`` never fires, but it
+    explores nothing. 0 = off (the paper's rules)."""
+    no_progress_distance: float = 0.25
+    """Metres of route progress beyond the furthest reached so far (two straight steps) that count
+    as new ground; see ``no_progress_steps``."""
     max_episode_steps: int = 1000
     """Episodes are truncated (not terminated: a time limit bootstraps) after this many steps."""
     start: str = "fixed"
@@ -68,6 +76,18 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
+        if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
+            raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
+                             f"{self.no_progress_steps} and {self.no_progress_distance}")
+
+
+def nearest_reading(depth: np.ndarray) -> float:
+    """The smallest depth reading of a frame, pixels without one (NaN) left out; NaN if it has none.
+
+    A plain ``depth.min()`` is NaN as soon as one pixel is, and ``NaN < 0.6`` is False: one bad
+    pixel would switch the min-depth rule off.
+    """
+    return float(np.fmin.reduce(depth, axis=None))
 
 
 class CorridorEnv(gym.Env):
@@ -92,7 +112,7 @@ class CorridorEnv(gym.Env):
 
     ## Rewards
     +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
-    (paper, Table 2). ``reward="progress"`` pays the step's progress along the route instead
+    (paper, Table 2), or by making no progress (``no_progress_steps``). ``reward="progress"`` pays the step's progress along the route instead
     (1 for a full straight step along it), keeping the -50.
 
     ## Starting State
@@ -102,13 +122,17 @@ class CorridorEnv(gym.Env):
     nearer than 0.45 m to a wall or obstacle are drawn again.
 
     ## Episode End
-    Termination (reward -50): the minimum depth reading is below 0.6 m (cause ``"min_depth"``);
+    Termination (reward -50): the minimum depth reading is below 0.6 m, pixels without a reading
+    (NaN) left out, or the frame has no reading at all (cause ``"min_depth"``);
     the base touches a wall (``"wall_contact"``) or an obstacle (``"obstacle_contact"``); the
-    robot moved less than 0.02 m over 4 steps (``"stuck"``).
+    robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
+    in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
+    by default).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
-    ``pose`` (x, y, yaw), ``min_depth`` (m), ``cause`` (None while running), ``distance``
+    ``pose`` (x, y, yaw), ``min_depth`` (m, the nearest valid reading; NaN if none), ``cause``
+    (None while running), ``distance``
     (metres driven this episode), ``progress`` (metres along the route, signed), ``laps``
     (completed laps of a loop route), ``route_s`` (arc-length position on the route).
 
@@ -120,9 +144,10 @@ class CorridorEnv(gym.Env):
     env = gym.make("torchrl_explore/Corridor-v0", world="my_world.json", start="route")
     env = gym.make("torchrl_explore/StraightCorridor-v0", render_mode="rgb_array")
     ```
-    ``world``: a built-in name, a world file path, ``"random"`` (a new random ring corridor:
-    rectangle, chamfered or L-shaped, 1.6-2.6 m wide, obstacles in half of them, at every reset,
-    drawn with the env's RNG; ``torchrl_explore/RandomCorridors-v0``), or a list of these, one
+    ``world``: a built-in name, a world file path, ``"random"`` (a new random ring corridor at
+    every reset, drawn with the env's RNG: either direction, right- and left-hand corners of 60-150
+    degrees, 1.4-2.6 m wide, dead-end side corridors, obstacles leaving gaps of at least 0.9 m; see
+    :mod:`torchrl_explore.worlds.generate`; ``torchrl_explore/RandomCorridors-v0``), or a list of these, one
     drawn per episode. ``config`` / ``robot`` / ``camera`` /
     ``sim``: the dataclasses, or pass :class:`EnvConfig` fields directly as keywords
     (``max_episode_steps=500``, ``start="jitter"``).
@@ -180,7 +205,10 @@ class CorridorEnv(gym.Env):
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose.
+        """Start an episode; ``options={"pose": (x, y, yaw)}`` overrides the start pose, and
+        ``options={"route_fraction": f, "yaw_offset": d}`` starts at fraction ``f`` of the route's
+        length, heading along it plus ``d`` radians: of the world this reset draws, where the world
+        varies (a pose would belong to the previous one).
 
         After :meth:`restore_on_next_reset`, the next reset instead resumes the saved episode
         where it was (the way a collector built anew picks up a killed run).
@@ -192,7 +220,12 @@ class CorridorEnv(gym.Env):
         if self.varying_world:
             choice = self._world_choices[int(self.np_random.integers(len(self._world_choices)))]
             self._set_world(random_world(self.np_random) if choice == RANDOM_WORLDS else choice)
-        pose = tuple((options or {}).get("pose") or self._draw_start())
+        options = options or {}
+        if "route_fraction" in options:
+            x, y, yaw = self.route.point_at(float(options["route_fraction"]) * self.route.length)
+            pose = (x, y, yaw + float(options.get("yaw_offset", 0.0)))
+        else:
+            pose = tuple(options.get("pose") or self._draw_start())
         self.sim.reset(*pose)
         s = self.route.project(pose[:2]).s
         self._episode = _Episode(start=pose, route_s=s, moves=deque([pose[:2]], maxlen=self.config.stuck_steps + 1))
@@ -217,6 +250,7 @@ class CorridorEnv(gym.Env):
         advance = self.route.advance(ep.route_s, s)
         ep.progress += advance
         ep.route_s = s
+        ep.count_new_ground(self.config.no_progress_distance)
 
         cause = self._crash_cause(depth)
         terminated = cause is not None
@@ -260,6 +294,7 @@ class CorridorEnv(gym.Env):
             "command": list(ep.command),
             "episode": {"start": list(ep.start), "route_s": ep.route_s, "moves": [list(m) for m in ep.moves],
                         "steps": ep.steps, "distance": ep.distance, "progress": ep.progress,
+                        "ground": list(ep.ground), "since_new_ground": ep.since_new_ground,
                         "trail": [list(t) for t in ep.trail]},
             "np_random": self.np_random.bit_generator.state,
             "world": self.world.to_dict() if self.varying_world else None,
@@ -278,6 +313,7 @@ class CorridorEnv(gym.Env):
             start=tuple(e["start"]), route_s=e["route_s"],
             moves=deque((tuple(m) for m in e["moves"]), maxlen=self.config.stuck_steps + 1),
             steps=e["steps"], distance=e["distance"], progress=e["progress"],
+            ground=tuple(e.get("ground", (0.0, 0.0))), since_new_ground=e.get("since_new_ground", 0),
             trail=[tuple(t) for t in e["trail"]], command=tuple(state["command"]),
         )
         self.np_random.bit_generator.state = state["np_random"]
@@ -304,11 +340,13 @@ class CorridorEnv(gym.Env):
         contact = self.sim.contact()
         if contact is not None:
             return f"{contact.kind}_contact"
-        if float(depth.min()) < self.config.min_depth:
+        if not nearest_reading(depth) >= self.config.min_depth:  # NaN (no reading at all) counts as too near
             return "min_depth"
         moves = self._episode.moves
         if len(moves) == moves.maxlen and math.dist(moves[0], moves[-1]) < self.config.stuck_distance:
             return "stuck"
+        if 0 < self.config.no_progress_steps <= self._episode.since_new_ground:
+            return "no_progress"
         return None
 
     def _draw_start(self) -> tuple[float, float, float]:
@@ -332,7 +370,7 @@ class CorridorEnv(gym.Env):
         laps = int(max(ep.progress, 0.0) // self.route.length) if self.world.loop else 0
         return {
             "pose": np.asarray(pose, dtype=np.float64),
-            "min_depth": float(depth.min()),
+            "min_depth": nearest_reading(depth),
             "cause": cause,
             "distance": ep.distance,
             "progress": ep.progress,
@@ -351,8 +389,22 @@ class _Episode:
     steps: int = 0
     distance: float = 0.0
     progress: float = 0.0
+    ground: tuple[float, float] = (0.0, 0.0)  #: (lowest, highest) route progress counted as new ground
+    since_new_ground: int = 0  #: steps since ``ground`` last grew
     trail: list = field(default_factory=list)
     command: tuple[float, float] = (0.0, 0.0)  #: (linear, angular) of the last step
+
+    def count_new_ground(self, distance: float) -> None:
+        """Grow ``ground`` where the progress passed either end of it by ``distance``, else count the step."""
+        low, high = self.ground
+        if self.progress >= high + distance:
+            self.ground = (low, self.progress)
+        elif self.progress <= low - distance:
+            self.ground = (self.progress, high)
+        else:
+            self.since_new_ground += 1
+            return
+        self.since_new_ground = 0
 
     @classmethod
     def empty(cls) -> "_Episode":
