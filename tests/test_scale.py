@@ -162,8 +162,8 @@ def test_recipe_on_a_local_ray_cluster_writes_the_same_run(tmp_path, perception,
     pytest.importorskip("ray", reason="ray is an optional extra: pip install 'torchrl_explore[ray]'")
     run = tmp_path / "run"
     settings = [f"--set={key}={json.dumps(value)}" for key, value in TINY.items()]
-    result = recipe_main("straight_corridor", "paper", "", [*settings, "--seed", "1", "--perception", perception,
-                                                            "--workers", "2", "--ray", "--no-plots", "--out", str(run)])
+    result = load_recipe("straight_corridor").main([*settings, "--seed", "1", "--perception", perception, "--workers",
+                                                    "2", "--ray", "--no-plots", "--no-progress", "--out", str(run)])
     assert result.iterations == 40
     _same_run_shape(run, single_run)
 

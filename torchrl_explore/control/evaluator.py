@@ -1,8 +1,9 @@
 """The paper's evaluation during training, as one stateful part of the run.
 
 Every ``q_every`` iterations the mean Q-value per command of a fixed state set (Fig. 5); every
-``test_every`` iterations greedy test episodes (Fig. 6), whose best mean score so far keeps its
-weights as ``policy_best.pt``: DQN is not monotone.
+``test_every`` iterations greedy test episodes (Fig. 6); the best test so far (most goals met,
+then the best mean score: :func:`~.evaluation.rank_episodes`) keeps its weights as
+``policy_best.pt``, since DQN is not monotone.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import math
 from pathlib import Path
 
 from . import run_folder
-from .evaluation import GreedyPolicy, collect_eval_states, mean_q, run_test_episodes
+from .evaluation import GreedyPolicy, collect_eval_states, mean_q, rank_episodes, run_test_episodes
 from .state import TrainState
 from .train_env import actor_input_transform, make_test_env
 
@@ -58,10 +59,12 @@ class Evaluator:
                                   seed=self.seed * 100_003 + it)
         mean = _log_tests(log, tests, it)
         state.tests.append({"iteration": it, "episodes": [t.__dict__ for t in tests]})
-        # A tie goes to the later, longer-trained weights (a 300-step test often ties at its cap,
-        # and the first policy to reach it was the less robust one at 1,000 steps: README, Results).
-        if state.best_test_score is None or mean >= state.best_test_score:
-            state.best_test_score = mean
+        # Best: the most goals met (circling to the time limit meets none), then the best mean
+        # score; a tie goes to the later, longer-trained weights (a 300-step test often ties at its
+        # cap, and the first policy to reach it was the less robust one at 1,000 steps: README, Results).
+        rank = list(rank_episodes(tests))
+        if state.best_test_rank is None or rank >= state.best_test_rank:
+            state.best_test_rank = rank
             self.save_policy(self.out / "policy_best.pt")
         return mean
 

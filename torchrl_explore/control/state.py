@@ -15,8 +15,8 @@ class TrainState:
     """Iterations done: environment frames, one gradient step each once learning starts."""
     tests: list[dict] = field(default_factory=list)
     """Every greedy test so far: ``{"iteration", "episodes": [Episode fields, trajectory included]}``."""
-    best_test_score: float | None = None
-    """Mean score of the best test so far (its weights are ``policy_best.pt``)."""
+    best_test_rank: list | None = None
+    """[goals met, mean score] of the best test so far (its weights are ``policy_best.pt``)."""
     episode_return: list[float] = field(default_factory=list)
     """Return of each simulator's running training episode."""
     episode_steps: list[int] = field(default_factory=list)
