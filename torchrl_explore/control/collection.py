@@ -20,6 +20,7 @@ environment frames, one gradient step each, whatever the layout.
 from __future__ import annotations
 
 import functools
+import re
 import signal
 import sys
 import time
@@ -254,7 +255,8 @@ def frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[t
     """``(simulator, frame)`` pairs, in collection order; a frame has batch size ``[1]``.
 
     The policy's weights are pushed to remote copies before each new batch is collected. A
-    dead or failing worker becomes one :class:`WorkerError` naming it.
+    dead or failing worker becomes one :class:`WorkerError` naming it (a Ray collector by its
+    index, actor, process and node: a lost machine is named).
     """
     batches = iter(collector)
     while True:
@@ -263,11 +265,14 @@ def frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[t
         except StopIteration:
             return
         except _ray_failures() as e:
-            raise WorkerError(_describe_failure(e, ())) from e
+            raise WorkerError(_describe_ray_failure(e, collector)) from e
         data = data.reshape(-1)
         simulators = data.pop("env_index").tolist() if "env_index" in data.keys() else range(data.numel())
         yield from zip(simulators, data.split(1))
-        collector.update_policy_weights_()
+        try:
+            collector.update_policy_weights_()
+        except _ray_failures() as e:
+            raise WorkerError(_describe_ray_failure(e, collector)) from e
 
 
 @functools.cache
@@ -278,6 +283,27 @@ def _ray_failures() -> tuple[type[BaseException], ...]:
     except ImportError:
         return ()
     return (RayError,)
+
+
+def _describe_ray_failure(error: BaseException, collector) -> str:
+    """E.g. "Ray collector 1 (actor 6dde..., pid 4242, node 140e... at 10.0.0.7: its node died) failed:
+    ActorDiedError". The collector is found by the error's actor id among the remote collectors;
+    the pid, node and IP are read from Ray's own message, which names them but has no fields
+    for them."""
+    text = str(error)
+    actor = getattr(error, "actor_id", None)
+    ids = [handle._actor_id.hex() for handle in getattr(collector, "remote_collectors", ())]  # Ray actor handles
+    who = f"Ray collector {ids.index(actor)}" if actor in ids else "a Ray collector"
+    facts = [f"actor {actor}"] if actor else []
+    if pid := re.search(r"\bpid: (\d+)", text):
+        facts.append(f"pid {pid[1]}")
+    if node := re.search(r"Node Id: ([0-9a-f]+)", text):
+        ip = re.search(r"\bip: (\S+)", text)
+        facts.append(f"node {node[1]}" + (f" at {ip[1]}" if ip else "") + (": its node died" if "node has died" in text else ""))
+    if facts:
+        who += f" ({', '.join(facts)})"
+    first_line = (text.strip().splitlines() or [""])[0][:200]
+    return f"{who} failed: {type(error).__name__}: {first_line}"
 
 
 def _describe_failure(error: BaseException, processes) -> str:
