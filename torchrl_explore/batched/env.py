@@ -180,17 +180,17 @@ class BatchedCorridorEnv(EnvBase):
             world = self._draw_worlds(which.numel())
             given = None if tensordict is None else tensordict.get("start_pose", None)
             pose = given.to(self.device, torch.float32)[which] if given is not None else self._draw_starts(world)
-            s = progress.project(self.packed, world, pose[:, :2])
-            st["world"][which], st["pose"][which], st["route_s"][which] = world, pose, s
-            st["previous"][which], st["steps"][which], st["cause"][which] = motion.REST, 0, RUNNING
-            for key in ("distance", "progress", "ground_low", "ground_high"):
-                st[key][which] = 0.0
-            st["since_new_ground"][which] = 0
-            st["moves"][which] = pose[:, None, :2]
-            st["moves_seen"][which] = 1
             depth = self._render(pose, world)
-            st["depth"] = st["depth"].clone()  # the frame handed out with the last step stays as it was
-            st["depth"][which], st["min_depth"][which] = depth, depth.flatten(1).amin(-1)
+            zero = torch.zeros_like(which, dtype=torch.float32)
+            values = {
+                "world": world, "pose": pose, "route_s": progress.project(self.packed, world, pose[:, :2]),
+                "previous": torch.full_like(which, motion.REST), "steps": torch.zeros_like(which),
+                "cause": torch.full_like(which, RUNNING), "distance": zero, "progress": zero, "ground_low": zero,
+                "ground_high": zero, "since_new_ground": torch.zeros_like(which), "moves": pose[:, None, :2],
+                "moves_seen": torch.ones_like(which), "depth": depth, "min_depth": depth.flatten(1).amin(-1),
+            }
+            for key, value in values.items():  # out of place: the tensors handed out before stay as they were
+                st[key] = st[key].index_put((which,), value.to(st[key].dtype).expand_as(st[key][which]))
         false = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
         return TensorDict({"depth": st["depth"], "info": self._info(), "done": false, "terminated": false.clone(),
                            "truncated": false.clone()}, batch_size=self.batch_size, device=self.device)
@@ -213,12 +213,12 @@ class BatchedCorridorEnv(EnvBase):
         xy = pose[:, :2]
         depth = self._render(pose, world)
         min_depth = depth.flatten(1).amin(-1)
-        st["steps"] += 1
-        st["distance"] += torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
+        st["steps"] = st["steps"] + 1
+        st["distance"] = st["distance"] + torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
         s = progress.project(self.packed, world, xy)
         step_progress = progress.advance(self.packed, world, st["route_s"], s)
-        st["progress"] += step_progress
-        st["route_s"], st["pose"], st["previous"], st["depth"], st["min_depth"] = s, pose, action, depth, min_depth
+        st["progress"] = st["progress"] + step_progress
+        st["route_s"], st["pose"], st["previous"], st["depth"], st["min_depth"] = s, pose.clone(), action.clone(), depth, min_depth
         moves = torch.cat([st["moves"][:, 1:], xy[:, None]], 1)
         st["moves"], st["moves_seen"] = moves, (st["moves_seen"] + 1).clamp(max=moves.shape[1])
         self._count_new_ground()
@@ -253,7 +253,7 @@ class BatchedCorridorEnv(EnvBase):
         st["since_new_ground"] = torch.where(up | down, 0, st["since_new_ground"] + 1)
 
     def _info(self) -> TensorDict:
-        """The info entries, copies of the state (which later steps and resets update in place)."""
+        """The info entries, copies of the state (the caller may change what it is handed)."""
         st = self._state
         length, loop = self.packed.route_length[st["world"]], self.packed.loop[st["world"]]
         laps = torch.where(loop, torch.div(st["progress"].clamp(min=0), length, rounding_mode="floor"), 0).long()

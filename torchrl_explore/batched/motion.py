@@ -77,8 +77,9 @@ def circle_distance(point: torch.Tensor, center: torch.Tensor, radius: torch.Ten
 
 def clearance(packed: PackedWorlds, index: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
     """Distance (N,) or (N, M) from positions (N, 2) / (N, M, 2) to the nearest wall or obstacle
-    of worlds ``index`` (N,), negative inside one: the tensor form of ``worlds.clearance``."""
-    return torch.minimum(*_kind_clearance(packed, index, xy))
+    of worlds ``index`` (N,), negative inside one: the tensor form of ``worlds.clearance``, the
+    start rule (which rounds a wall's ends: the segment's distance less half the thickness)."""
+    return torch.minimum(*_kind_clearance(packed, index, xy, rounded_walls=True))
 
 
 def contact(packed: PackedWorlds, index: torch.Tensor, xy: torch.Tensor, radius: float) -> torch.Tensor:
@@ -87,17 +88,26 @@ def contact(packed: PackedWorlds, index: torch.Tensor, xy: torch.Tensor, radius:
     A wall wins a tie, as in the pybullet env (it reports the first body touched; walls are built
     first).
     """
-    walls, obstacles = _kind_clearance(packed, index, xy)
+    walls, obstacles = _kind_clearance(packed, index, xy, rounded_walls=False)
     touch = CONTACT_DISTANCE + radius
     return torch.where(walls < touch, 1, torch.where(obstacles < touch, 2, 0))
 
 
-def _kind_clearance(packed, index, xy):
-    """(nearest wall, nearest obstacle) signed distances of positions, inf where there is none."""
-    rect = rectangle_distance(xy, packed.rect_center[index], packed.rect_half[index], packed.rect_axis[index])
+def _kind_clearance(packed, index, xy, rounded_walls: bool):
+    """(nearest wall, nearest obstacle) signed distances of positions, inf where there is none.
+
+    Walls are the boxes pybullet builds, or with ``rounded_walls`` capsules around the segment.
+    """
+    center, half, axis = packed.rect_center[index], packed.rect_half[index], packed.rect_axis[index]
+    rect = rectangle_distance(xy, center, half, axis)
     kind, valid = packed.rect_kind[index], packed.rect_valid[index]
     if xy.dim() == 3:
         kind, valid = kind[:, None], valid[:, None]
+    if rounded_walls:
+        # a wall's box is its segment extended by half the thickness: half[0] - half[1] is half its length
+        segment = torch.stack([half[..., 0] - half[..., 1], torch.zeros_like(half[..., 1])], -1)
+        thickness = half[..., 1] if xy.dim() == 2 else half[..., 1][:, None]
+        rect = torch.where(kind == KIND_WALL, rectangle_distance(xy, center, segment, axis) - thickness, rect)
     walls = torch.where(valid & (kind == KIND_WALL), rect, torch.inf).amin(-1)
     boxes = torch.where(valid & (kind != KIND_WALL), rect, torch.inf).amin(-1)
     if packed.cyl_valid.shape[1] == 0:

@@ -118,8 +118,8 @@ class DepthRaycaster:
             parts.append(part)
             heights.append(solids.height[solids.valid])
         levels = torch.unique(torch.cat(heights)).tolist()
-        key, top_in, top_out, height = (torch.cat(p, -1) for p in zip(*parts))
-        shown, index, low = _visible(key, height, levels=levels, eye_height=h, max_range=cam.max_range)
+        key, top_in, top_out, height, hides = (torch.cat(p, -1) for p in zip(*parts))
+        shown, index, low = _visible(key, height, hides, levels=levels, eye_height=h, max_range=cam.max_range)
         near, top_in, top_out, height = (v.gather(-1, index) for v in (key, top_in, top_out, height))
         solid = shown & (index >= boxes.valid.shape[1])
         # TinyRenderer clips at the near plane; nothing real is that close to the eye in any case
@@ -128,8 +128,10 @@ class DepthRaycaster:
         # Painted column by column (N, W, H), then turned into an image: each pixel keeps the
         # nearest side that covers it, the floor, or the clamp.
         depth = self.background.expand(pose.shape[0], self.lateral.shape[0], -1).clone()
+        upright = (shown & ~solid).flatten(0, 1).any(0).tolist()
         for k in range(near.shape[-1]):
-            torch.minimum(depth, self._runs(lo[..., k], hi[..., k]).add_(near[..., k, None]), out=depth)
+            if upright[k]:
+                torch.minimum(depth, self._runs(lo[..., k], hi[..., k]).add_(near[..., k, None]), out=depth)
             n, w = torch.nonzero(solid[..., k], as_tuple=True)
             if n.numel():
                 side = _trace_side(planes[n, w, index[n, w, k] - boxes.valid.shape[1]], self.slope, h, height[n, w, k])
@@ -165,7 +167,8 @@ class DepthRaycaster:
 
 
 def _box_hits(g: Boxes, eye, fwd, left, lateral):
-    """Per column and box (N, W, S): entry depth (inf for a miss), entry and exit, height."""
+    """Per column and box (N, W, S): entry depth (inf for a miss), entry and exit, height, and
+    whether it hides what is behind it (every box it meets: its side spans the floor to its top)."""
     rel = eye[:, None, :] - g.center  # (N, S, 2), in the world frame
     cos, sin = g.axis[..., 0], g.axis[..., 1]
 
@@ -180,19 +183,22 @@ def _box_hits(g: Boxes, eye, fwd, left, lateral):
     f_out = torch.maximum(t1, t2).amin(-1)
     hit = g.valid[:, None, :] & (f_in <= f_out) & (f_out > 0)
     f_in = torch.where(hit, f_in.clamp(min=0), math.inf)
-    return f_in, f_in, f_out, g.height[:, None, :].expand_as(f_in)
+    return f_in, f_in, f_out, g.height[:, None, :].expand_as(f_in), hit
 
 
 def _solid_hits(g: Solids, eye, fwd, left, lateral, eye_height: float, max_range: float):
     """Per column and solid (N, W, S): entry depth at the eye's height (inf for a miss), the top
-    outline's entry and exit, the height; and last the side planes (N, W, S, 4, 3) that bound
-    the solid along the column's ray (see :func:`_trace_side`).
+    outline's entry and exit, the height, whether it hides what is behind it (the ray meets
+    both outlines, so every height between: near a silhouette it meets only some rows); and last
+    the side planes (N, W, S, 4, 3) that bound the solid along the column's ray (see
+    :func:`_trace_side`).
 
     Only the rays that pass through a solid's bounding circle are traced against its outlines.
     """
     N, W, S = eye.shape[0], lateral.shape[0], g.valid.shape[1]
     key, t_in, t_out = (torch.full((N, W, S), math.inf, device=eye.device) for _ in range(3))
     planes = torch.zeros((N, W, S, 4, 3), device=eye.device)
+    full = torch.zeros((N, W, S), dtype=torch.bool, device=eye.device)
     direction = fwd[:, None, :] + lateral[None, :, None] * left[:, None, :]  # (N, W, 2)
     rel = eye[:, None, :] - g.center  # (N, S, 2)
     a = (direction * direction).sum(-1)[:, :, None]
@@ -210,10 +216,10 @@ def _solid_hits(g: Solids, eye, fwd, left, lateral, eye_height: float, max_range
                                          eye_height, height)
         side = torch.cat([b_planes, u_planes], 1)  # (M, 4, 3)
         entry = torch.maximum(side[:, 0, 0] / side[:, 0, 1], side[:, 2, 0] / side[:, 2, 1])  # at the eye's height
-        hit = ((b_in <= b_out) & (b_out > 0)) | ((u_in <= u_out) & (u_out > 0))
-        key[n, w, s] = torch.where(hit, entry.clamp(min=0), math.inf)
-        t_in[n, w, s], t_out[n, w, s], planes[n, w, s] = u_in, u_out, side
-    return key, t_in, t_out, g.height[:, None, :].expand(N, W, S), planes
+        b_hit, u_hit = (b_in <= b_out) & (b_out > 0), (u_in <= u_out) & (u_out > 0)
+        key[n, w, s] = torch.where(b_hit | u_hit, entry.clamp(min=0), math.inf)
+        t_in[n, w, s], t_out[n, w, s], planes[n, w, s], full[n, w, s] = u_in, u_out, side, b_hit & u_hit
+    return key, t_in, t_out, g.height[:, None, :].expand(N, W, S), full, planes
 
 
 def _outline(normals, offsets, lift, eye, direction, height, eye_height: float, level):
@@ -252,35 +258,39 @@ def _trace_side(planes: torch.Tensor, slope: torch.Tensor, eye_height: float, he
     return torch.where(seen, f_in, math.inf)
 
 
-def _visible(key, height, levels: list[float], eye_height: float, max_range: float):
+def _visible(key, height, hides, levels: list[float], eye_height: float, max_range: float):
     """The shapes each column can see, as (N, W, K) slots of shape indices.
 
-    A shape is hidden from every row of a column by any nearer one at least as tall as the camera
-    and as itself, and one beyond ``max_range`` reads as the clamp anyway. So among the shapes
-    at least as tall as the camera, only the nearest of those at least as tall as each height
-    level can show: one slot per level. Shapes lower than the camera each get a slot when they
-    are nearer than every tall one; those slots are marked in ``low``.
+    A shape is hidden from every row of a column by any nearer one that ``hides`` (its side spans
+    the column from the floor up) and is at least as tall as the camera and as itself; one beyond
+    ``max_range`` reads as the clamp anyway. So among the shapes that hide and are at least as
+    tall as the camera, only the nearest of those at least as tall as each height level can
+    show: one slot per level. Every other shape (lower than the camera, or a solid seen at its
+    silhouette) gets a slot of its own where no such nearer one hides it; ``low`` marks the
+    slots that may hold a shape lower than the camera (their tops can show).
 
     Returns:
         shown (N, W, K) bool, index (N, W, K) into the shapes, low (K,) bool
     """
+    tall = hides & (height >= eye_height)
     tall_levels = sorted((lv for lv in levels if lv >= eye_height), reverse=True)
-    shown, indices, nearest_tall = [], [], torch.full_like(key[..., :1], math.inf)
+    shown, indices, low = [], [], []
     for level in tall_levels:
-        best, index = torch.where(height >= level, key, math.inf).min(-1, keepdim=True)
+        best, index = torch.where(tall & (height >= level), key, math.inf).min(-1, keepdim=True)
         if indices:  # the same shape as the next-taller level's slot: shown in this one only
             shown[-1] &= indices[-1] != index
         shown.append(best < max_range)
         indices.append(index)
-        nearest_tall = best
-    low = [False] * len(indices)
-    if any(lv < eye_height for lv in levels):
-        for s in range(key.shape[-1]):  # every low shape nearer than the nearest tall one
-            seen = (height[..., s:s + 1] < eye_height) & (key[..., s:s + 1] < nearest_tall.clamp(max=max_range))
-            if bool(seen.any()):
-                shown.append(seen)
-                indices.append(torch.full_like(seen, s, dtype=torch.long))
-                low.append(True)
+        low.append(False)
+    others = ~tall & (key < max_range)
+    for s in torch.nonzero(others.flatten(0, 1).any(0))[:, 0].tolist():
+        own = height[..., s:s + 1]
+        cover = torch.where(tall & (height >= own), key, math.inf).amin(-1, keepdim=True)
+        seen = others[..., s:s + 1] & (key[..., s:s + 1] < cover)
+        if bool(seen.any()):
+            shown.append(seen)
+            indices.append(torch.full_like(seen, s, dtype=torch.long))
+            low.append(bool((seen & (own < eye_height)).any()))
     if not indices:
         empty = key[..., :0]
         return empty.bool(), empty.long(), torch.zeros(0, dtype=torch.bool)

@@ -1,0 +1,248 @@
+"""The batched env: TorchRL contracts, the pybullet env's rules, starts, worlds, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from conftest import box_room
+from torchrl_explore.batched import CAUSES, BatchedCorridorEnv, PackError, pack_worlds
+from torchrl_explore.envs import CorridorEnv
+from torchrl_explore.teleop import Expert
+from torchrl_explore.worlds import Obstacle, World, load_world
+from torchrl_explore.worlds import clearance as world_clearance
+
+
+def test_specs_rollout_and_world_list(write_world):
+    from torchrl.envs.utils import check_env_specs
+
+    path = write_world(box_room(size=5.0))
+    env = BatchedCorridorEnv(["complex_world", str(path), "random"], num_envs=5, start="route", random_pool=4)
+    check_env_specs(env)
+    rollout = env.rollout(12, break_when_any_done=False)
+    assert rollout["next", "depth"].shape == (5, 12, 120, 160) and rollout["next", "depth"].dtype == torch.float32
+    assert rollout["next", "info", "pose"].shape == (5, 12, 3)
+    assert env.world_names[:2] == ["complex_world", "room"] and len(env.world_names) == 6
+    assert set(rollout["next", "info", "cause"].unique().tolist()) <= set(range(len(CAUSES)))
+
+
+def test_perception_transform_and_collector():
+    from torchrl.collectors import Collector
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from torchrl_explore.transforms import make_perception_transform
+
+    env = TransformedEnv(BatchedCorridorEnv("circular_corridor", num_envs=3, start="jitter"),
+                         make_perception_transform(del_keys=True))
+    check_env_specs(env)
+    assert env.reset()["features"].shape == (3, 64, 15, 20)
+    collector = Collector(env, None, frames_per_batch=30, total_frames=60)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 2 and batches[0]["next", "features"].shape == (3, 10, 64, 15, 20)
+
+
+def test_sub_envs_reset_on_their_own():
+    """step_and_maybe_reset: a robot that crashes starts again; the others drive on."""
+    env = BatchedCorridorEnv("straight_corridor", num_envs=2)
+    td = env.reset(TensorDict({"start_pose": torch.tensor([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])}, [2]))
+    forward = torch.ones(2, dtype=torch.long)
+    ends = {}
+    for step in range(1, 32):
+        td["action"] = forward
+        out, td = env.step_and_maybe_reset(td)
+        for i in torch.nonzero(out["next", "done"][:, 0])[:, 0].tolist():
+            ends.setdefault(i, (step, CAUSES[out["next", "info", "cause"][i]]))
+    assert ends[1] == (15, "min_depth")  # 2 m further along: it meets the end wall first,
+    assert ends[0] == (30, "min_depth")  # the other drives on to it undisturbed
+    # the first restarted at the world's start (0, 0) after step 15 and drove 16 steps: ~2 m
+    assert td["info", "pose"][1, 0].item() == pytest.approx(16 * 0.1267, abs=0.02)
+
+
+def test_partial_reset_keeps_the_others():
+    env = BatchedCorridorEnv("circular_corridor", num_envs=3, start="route")
+    td = env.reset()
+    td["action"] = torch.ones(3, dtype=torch.long)
+    moved = env.step(td)["next"]
+    again = moved.clone()
+    again["_reset"] = torch.tensor([[False], [True], [False]])
+    again = env.reset(again)
+    assert torch.equal(again["info", "pose"][[0, 2]], moved["info", "pose"][[0, 2]])
+    assert torch.equal(again["depth"][[0, 2]], moved["depth"][[0, 2]])
+    assert not torch.equal(again["info", "pose"][1], moved["info", "pose"][1])
+    assert again["info", "distance"][1] == 0 and moved["info", "distance"][0] > 0.1
+
+
+def test_start_modes():
+    world = load_world("complex_world")
+    fixed = BatchedCorridorEnv(world, num_envs=8).reset()["info", "pose"]
+    assert torch.allclose(fixed, torch.tensor(world.start_poses[0]).expand(8, 3))
+    jitter = BatchedCorridorEnv(world, num_envs=64, start="jitter").reset()["info", "pose"] - torch.tensor(world.start_poses[0])
+    assert (jitter[:, :2].abs() <= 0.15 + 1e-6).all() and (jitter[:, 2].abs() <= 0.25 + 1e-6).all()
+    assert jitter.std(0).min() > 0.05
+    route = BatchedCorridorEnv(world, num_envs=64, start="route").reset()["info", "pose"]
+    assert all(world_clearance(world, tuple(p[:2])) >= 0.45 - 1e-4 for p in route.tolist())
+    assert route[:, 0].max() - route[:, 0].min() > 5.0  # all along the loop
+
+
+def test_seeded_and_deterministic():
+    def run(seed):
+        env = BatchedCorridorEnv(["complex_world", "random"], num_envs=4, start="route", random_pool=6, seed=seed)
+        env.set_seed(seed)
+        td = env.reset()
+        actions = torch.tensor([[1, 0, 2, 1], [0, 0, 1, 2], [1, 1, 1, 1]] * 4)
+        frames = []
+        for a in actions:
+            td["action"] = a
+            out, td = env.step_and_maybe_reset(td)
+            frames.append(out["next"])
+        return torch.stack(frames)
+
+    a, b = run(3), run(3)
+    assert torch.equal(a["depth"], b["depth"]) and torch.equal(a["info", "pose"], b["info", "pose"])
+    assert not torch.equal(a["info", "pose"], run(4)["info", "pose"])
+
+
+def test_random_worlds_come_from_the_generator_pool():
+    env = BatchedCorridorEnv("random", num_envs=16, random_pool=5, start="route")
+    worlds = set()
+    for _ in range(4):
+        worlds |= set(env.reset()["info", "world"].tolist())
+    assert len(worlds) >= 4 and max(worlds) < 5
+    assert all(name.startswith("random-") for name in env.world_names)
+
+
+def _replay_pybullet_poses(world, steps: int, seed: int, **rules):
+    """The pybullet env driven by the expert, and the batched env fed the same poses each step."""
+    ref = CorridorEnv(world, **rules)
+    _, info = ref.reset(seed=seed)
+    expert = Expert(ref.world)
+    ours = BatchedCorridorEnv(world, num_envs=1, **rules)
+    ours.reset(TensorDict({"start_pose": torch.tensor([info["pose"]], dtype=torch.float32)}, [1]))
+    rows = []
+    try:
+        for step in range(steps):
+            action = expert.act(info["pose"]) if step % 7 else 0  # the expert, with a left turn now and then
+            _, reward, terminated, truncated, info = ref.step(action)
+            pose = torch.tensor([info["pose"]], dtype=torch.float32)
+            out = ours._advance(pose, torch.tensor([action]))
+            rows.append((reward, terminated, truncated, info, out))
+            if terminated or truncated:
+                break
+    finally:
+        ref.close()
+    return rows
+
+
+@pytest.mark.parametrize("rules", [
+    {"reward": "paper", "max_episode_steps": 60},
+    {"reward": "progress", "start": "route", "no_progress_steps": 12, "max_episode_steps": 200},
+])
+def test_rules_are_the_pybullet_envs(rules):
+    """Given the pybullet robot's poses, the batched env's rewards, ends and info are the pybullet env's."""
+    rows = _replay_pybullet_poses("circular_corridor", 200, seed=2, **rules)
+    assert len(rows) > 30
+    for reward, terminated, truncated, info, out in rows:
+        assert out["reward"].item() == pytest.approx(reward, abs=2e-3)
+        assert out["terminated"].item() == terminated and out["truncated"].item() == truncated
+        cause = CAUSES[out["info", "cause"].item()]
+        assert cause == (info["cause"] or "")
+        for key in ("progress", "distance", "route_s"):
+            assert out["info", key].item() == pytest.approx(info[key], abs=2e-3), key
+        assert out["info", "laps"].item() == info["laps"]
+        assert out["info", "min_depth"].item() == pytest.approx(info["min_depth"], abs=0.01)
+
+
+def _ends(world, pose, actions) -> tuple[tuple, tuple]:
+    """(step, cause) where each backend's episode ends on the same commands from the same pose."""
+    ref = CorridorEnv(world, max_episode_steps=2000)
+    ref.reset(options={"pose": pose})
+    ours = BatchedCorridorEnv(world, num_envs=1, max_episode_steps=2000)
+    ours.reset(TensorDict({"start_pose": torch.tensor([pose], dtype=torch.float32)}, [1]))
+    found = [None, None]
+    try:
+        for step, action in enumerate(actions, 1):
+            if found[0] is None:
+                _, _, terminated, truncated, info = ref.step(action)
+                if terminated or truncated:
+                    found[0] = (step, info["cause"])
+            if found[1] is None:
+                out = ours.step(TensorDict({"action": torch.tensor([action])}, [1]))["next"]
+                if out["done"].item():
+                    found[1] = (step, CAUSES[out["info", "cause"].item()])
+            if None not in found:
+                break
+    finally:
+        ref.close()
+    return tuple(found)
+
+
+def test_scripted_trajectories_end_alike():
+    """The same commands: the same cause at the same step on both backends."""
+    world = load_world("circular_corridor")
+    ref = CorridorEnv(world)
+    _, info = ref.reset(seed=0)
+    expert, lap = Expert(world), []
+    for _ in range(120):  # most of a lap by the expert, then straight on into the wall
+        lap.append(expert.act(info["pose"]))
+        _, _, _, _, info = ref.step(lap[-1])
+    ref.close()
+    cases = [
+        ("straight_corridor", (0.0, 0.0, 0.0), [1] * 40, (30, "min_depth")),
+        ("circular_corridor", world.start_poses[0], lap + [1] * 60, (139, "min_depth")),
+        ("straight_corridor", (1.0, -0.9 + 0.176 + 0.01, 0.0), [2, 2], (1, "wall_contact")),  # 1 cm from a wall, turning in
+        ("complex_world", (2.2, -0.3 + 0.176 + 0.01, 0.0), [2, 2], (1, "obstacle_contact")),  # beside a box
+    ]
+    for name, pose, actions, expected in cases:
+        pybullet, batched = _ends(name, pose, actions)
+        print(name, "pybullet", pybullet, "batched", batched)
+        assert pybullet == batched == expected
+
+
+def test_bad_input_gets_one_clear_error():
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1, got 0"):
+        BatchedCorridorEnv(num_envs=0)
+    with pytest.raises(ValueError, match="num_envs"):
+        BatchedCorridorEnv(num_envs=2.5)
+    with pytest.raises(ValueError, match="'tpu'"):
+        BatchedCorridorEnv(device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="'cuda' is not available"):
+            BatchedCorridorEnv(device="cuda")
+    else:
+        with pytest.raises(ValueError, match="'cuda:99' is not available"):
+            BatchedCorridorEnv(device="cuda:99")
+    world = load_world("complex_world")
+    cone = World("coned", world.walls, world.start_poses, world.route, True,
+                 (Obstacle("cone", (1.0, 1.0), 0.5, radius=0.2),), source="coned.json")
+    with pytest.raises(PackError, match=r"coned.json: key 'obstacles\[0\].type': 'cone' is not 'box' or 'cylinder'"):
+        BatchedCorridorEnv(cone)
+    nan_wall = World("nan", (world.walls[0].__class__((0.0, math.nan), (1.0, 0.0)),), world.start_poses, world.route,
+                     source="nan.json")
+    with pytest.raises(PackError, match=r"nan.json: key 'walls\[0\]': value nan is not a finite number"):
+        pack_worlds([nan_wall])
+    env = BatchedCorridorEnv(num_envs=2)
+    td = env.reset()
+    td["action"] = torch.tensor([1, 3])
+    with pytest.raises(ValueError, match=r"actions must be 0 \(left\), 1 \(forward\) or 2 \(right\), got \[1, 3\]"):
+        env.step(td)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_env_steps_on_the_gpu():
+    env = BatchedCorridorEnv(["complex_world", "random"], num_envs=64, device="cuda", start="route")
+    rollout = env.rollout(20, break_when_any_done=False)
+    assert rollout["next", "depth"].device.type == "cuda"
+    cpu = BatchedCorridorEnv("complex_world", num_envs=4, start="route")
+    gpu = BatchedCorridorEnv("complex_world", num_envs=4, start="route", device="cuda")
+    pose = cpu.reset()["info", "pose"]
+    a = cpu.reset(TensorDict({"start_pose": pose}, [4]))
+    b = gpu.reset(TensorDict({"start_pose": pose.cuda()}, [4], device="cuda"))
+    assert np.allclose(a["depth"].numpy(), b["depth"].cpu().numpy(), atol=1e-4)

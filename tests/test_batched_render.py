@@ -1,0 +1,133 @@
+"""The batched ray caster against the pybullet env's own depth frames.
+
+Fidelity as the backend promises it: over random poses in every built-in world, every world of
+``data/worlds`` and random worlds, >= 99% of the depth pixels lie within 1 cm of pybullet's, and
+no pixel away from a silhouette edge (pybullet's segmentation) is more than 5 cm off. The full
+sweep (>= 1,000 poses) is marked slow; the default run checks 60 poses the same way.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_explore.batched.fidelity import agreement, batched_frames, pybullet_frames, sample_poses
+from torchrl_explore.batched.render import DepthRaycaster
+from torchrl_explore.sim import CameraConfig
+from torchrl_explore.worlds import builtin_worlds, load_world, parse_world
+from torchrl_explore.worlds.generate import random_world
+
+DATA_WORLDS = sorted((Path(__file__).parent.parent / "data" / "worlds").glob("*.json"))
+
+#: Shapes the shipped worlds lack: boxes and cylinders lower than the camera (their tops are
+#: seen), a thick low wall, a wall taller than the rest, a tall thin cylinder, rotated boxes.
+FEATURES = {
+    "name": "features",
+    "walls": [{"from": [-3, -2], "to": [5, -2], "thickness": 0.3, "height": 0.6}, {"from": [5, -2], "to": [5, 2]},
+              {"from": [5, 2], "to": [-3, 2], "height": 1.5}, {"from": [-3, 2], "to": [-3, -2], "thickness": 0.05},
+              {"from": [0.5, -1.2], "to": [0.5, -0.4], "thickness": 0.1, "height": 0.25}],
+    "obstacles": [{"type": "box", "center": [2, 0.8], "size": [0.5, 0.3], "yaw": 0.7, "height": 0.15},
+                  {"type": "cylinder", "center": [2.5, -0.9], "radius": 0.3, "height": 0.2},
+                  {"type": "cylinder", "center": [3.5, 0.5], "radius": 0.15, "height": 1.2},
+                  {"type": "box", "center": [-1.5, 1.0], "size": [0.4, 0.8], "yaw": -0.4, "height": 0.5},
+                  {"type": "box", "center": [1.2, 0.2], "size": [0.3, 0.3], "yaw": 0.0, "height": 0.3},
+                  {"type": "cylinder", "center": [-1.0, -1.0], "radius": 0.4, "height": 0.35}],
+    "start_poses": [[-2, 0, 0]], "route": [[-2.5, 0], [4.5, 0]], "loop": False,
+}
+
+
+def sweep_worlds(random_count: int):
+    """Every built-in world, every data/worlds file, the features world and ``random_count`` random ones."""
+    worlds = [load_world(w) for w in builtin_worlds()] + [load_world(p) for p in DATA_WORLDS]
+    worlds.append(parse_world(FEATURES, source="<features>"))
+    rng = np.random.default_rng(7)
+    return worlds + [random_world(rng, name=f"random-{i}") for i in range(random_count)]
+
+
+def sweep(worlds, poses_per_world: int, seed: int = 1) -> dict:
+    """The agreement figures over all worlds, printed per world and in total."""
+    rng = np.random.default_rng(seed)
+    ours, ref, edges = [], [], []
+    for world in worlds:
+        poses = sample_poses(world, poses_per_world, rng, offset=1.2 if world.name == "features" else 0.6)
+        r, e = pybullet_frames(world, poses)
+        o = batched_frames(world, poses)
+        print(world.name, json.dumps(agreement(o, r, e)))
+        ours.append(o), ref.append(r), edges.append(e)
+    total = agreement(np.concatenate(ours), np.concatenate(ref), np.concatenate(edges))
+    print("all worlds:", json.dumps(total))
+    return total
+
+
+def check(figures: dict) -> None:
+    assert figures["within_1cm"] >= 0.99, figures
+    assert figures["off_edge_beyond_5cm"] == 0, figures
+
+
+def test_depth_matches_pybullet_on_60_poses():
+    worlds = sweep_worlds(random_count=2)
+    figures = sweep(worlds, poses_per_world=-(-60 // len(worlds)))
+    assert figures["frames"] >= 60
+    check(figures)
+
+
+@pytest.mark.slow
+def test_depth_matches_pybullet_on_1000_poses():
+    worlds = sweep_worlds(random_count=20)
+    figures = sweep(worlds, poses_per_world=-(-1000 // len(worlds)), seed=2)
+    assert figures["frames"] >= 1000
+    check(figures)
+
+
+def test_block_averaged_native_resolution_matches_pybullet():
+    """``native_downsample=2``: render at 320 x 240 and block-average, as the pybullet camera does."""
+    camera = CameraConfig(native_downsample=2)
+    world = load_world("complex_world")
+    poses = sample_poses(world, 4, np.random.default_rng(3))
+    ref, edges = pybullet_frames(world, poses, camera)
+    check(agreement(batched_frames(world, poses, camera), ref, edges))
+
+
+def test_a_low_box_shows_its_top_and_the_wall_behind_it():
+    """Heights honoured: above a box lower than the camera the wall behind is seen, and the box's top."""
+    world = parse_world({"name": "low box", "walls": [{"from": [3, -2], "to": [3, 2]}],
+                         "obstacles": [{"type": "box", "center": [1.5, 0], "size": [0.4, 1.0], "height": 0.2}],
+                         "start_poses": [[0, 0, 0]], "route": [[0, 0], [1, 0]]})
+    depth = batched_frames(world, [(0.0, 0.0, 0.0)])[0]
+    column = depth[:, 80]
+    wall, front, back = 2.95 - 0.1, 1.3 - 0.1, 1.7 - 0.1  # planar depth from the eye, 0.1 m ahead of the base
+    assert np.isclose(column[30], wall, atol=1e-3)  # above the horizon: over the box, the wall
+    assert np.isclose(column, front, atol=1e-3).sum() >= 5  # the box's front face
+    assert ((column > front + 0.01) & (column < back)).sum() >= 3  # rows that look down onto its top
+    ref, edges = pybullet_frames(world, [(0.0, 0.0, 0.0)])
+    check(agreement(depth[None], ref, edges))
+
+
+def test_render_is_deterministic_and_batch_independent():
+    world = load_world("complex_world")
+    poses = sample_poses(world, 6, np.random.default_rng(4))
+    both = batched_frames(world, poses)
+    assert np.array_equal(both, batched_frames(world, poses))
+    assert np.array_equal(both[2], batched_frames(world, poses[2:3])[0])
+
+
+def test_open_floor_is_floor_then_clamp():
+    """Nothing in view: each row below the horizon reads the floor's planar depth, the rest 4.5 m."""
+    world = parse_world({"name": "far", "walls": [{"from": [50, 50], "to": [51, 50]}],
+                         "start_poses": [[0, 0, 0]], "route": [[0, 0], [1, 0]]})
+    depth = batched_frames(world, [(0.0, 0.0, 1.0)])[0]
+    raycaster = DepthRaycaster()
+    floor = torch.where(raycaster.slope < 0, -0.3 / raycaster.slope, torch.tensor(np.inf)).clamp(max=4.5).numpy()
+    assert np.allclose(depth, floor[:, None])
+    assert np.isclose(depth[-1, 0], 0.3 / np.tan(np.radians(22.13)), rtol=2e-3)  # the bottom row: 2.46 h
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_render_matches_cpu():
+    world = load_world("complex_world")
+    poses = sample_poses(world, 16, np.random.default_rng(5))
+    assert np.allclose(batched_frames(world, poses, device="cuda"), batched_frames(world, poses), atol=1e-4)
