@@ -5,12 +5,16 @@
     python benchmarks/bench_scale.py --envs-per-worker 1 4 --repeats 3 --backends process
     python benchmarks/bench_scale.py --learning 3000              # + test scores after 3000 gradient steps
 
-Before each round, ``parallel_ceiling``: what two CPU-bound processes get over one on the machine
-at that moment (2.0 on two free cores; a virtual machine's host may lend less: stolen time).
+Each layout is measured in a fresh process (so that peak memory is its own), ``--repeats`` rounds.
+The machine's speed drifts (other jobs, a virtual machine's host), and a speedup is only as good as
+the single-worker rate it is divided by, so within a round every other layout is measured between
+two measurements of the single worker (1, 2x1, 1, 2x4, 1, ...) and compared with their mean; right
+before it, ``parallel_ceiling``: what two CPU-bound processes get over one at that moment (2.0 on
+two free cores, less where other jobs run or the host lends less). Each speedup is reported beside
+its ceiling (``env_speedup_vs_1`` and ``parallel_ceiling`` per round), with the range and median
+over the rounds: read a speedup against its ceiling, not alone.
 
-For each layout, in a fresh process (so that peak memory is its own), ``--repeats`` times in
-turn (1, 2, 1, 2, ...: the machine's speed drifts, so each comparison is made within one round;
-the report gives each round and the medians):
+Per measurement:
 
 - ``env_steps_per_s``: the trainer's collector alone (env step, frozen CNN, policy) over
   ``--steps`` frames, after a warm-up.
@@ -180,15 +184,17 @@ _BUSY = "import time; s, x = time.perf_counter(), 0\nfor i in range({n}): x += i
 
 def parallel_ceiling(n: int = 20_000_000) -> float:
     """What 2 processes can get over 1 on this machine right now: the throughput ratio of one
-    CPU-bound loop (pure-Python arithmetic, in a bare interpreter) run alone and then twice at
-    once. 2.0 on 2 free cores; less when the host of a virtual machine lends fewer (stolen time)
-    or other jobs run. Measured before each round, so that every speedup can be read against
-    what the machine gave at the time."""
+    CPU-bound loop (pure-Python arithmetic, in a bare interpreter) run twice at once against the
+    same loop run alone just before and just after (their mean: one lone run, disturbed, once gave
+    2.33, more than two cores can). 2.0 on 2 free cores; less when the host of a virtual machine
+    lends fewer (stolen time) or other jobs run. Measured right before each comparison, so that
+    every speedup can be read against what the machine gave at the time."""
     def run(copies: int) -> float:
         procs = [subprocess.Popen([sys.executable, "-c", _BUSY.format(n=n)], stdout=subprocess.PIPE, text=True)
                  for _ in range(copies)]
         return max(float(p.communicate()[0]) for p in procs)
-    return round(2 * run(1) / run(2), 2)
+    alone_before, together, alone_after = run(1), run(2), run(1)
+    return round((alone_before + alone_after) / together, 2)
 
 
 def _in_subprocess(*args: str) -> dict:
@@ -237,10 +243,8 @@ def main() -> None:
             # one simulator per Ray collector; envs per worker mean nothing for the single process
             per_worker = [1] if backend == "ray" or n == 1 else args.envs_per_worker
             layouts += [(backend, n, k) for k in per_worker]
-    rounds, ceilings = [], []
-    for _ in range(args.repeats):
-        ceilings.append(parallel_ceiling())
-        rounds.append([_in_subprocess("--one", b, str(n), str(k), *common) for b, n, k in layouts])
+    rounds = [_round(layouts, common) for _ in range(args.repeats)]
+    ceilings = [c for r in rounds for c in r["ceilings"].values()]
     report = {
         "benchmark": "scale",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -250,7 +254,7 @@ def main() -> None:
         "torch_threads": args.threads,
         "repeats": args.repeats,
         "parallel_ceiling": ceilings,
-        "parallel_ceiling_median": statistics.median(ceilings),
+        "parallel_ceiling_median": statistics.median(ceilings) if ceilings else None,
         "layouts": [_summary(i, layouts, rounds) for i in range(len(layouts))] + skipped,
     }
     if args.learning:
@@ -260,24 +264,72 @@ def main() -> None:
     print(json.dumps(report, indent=2))
 
 
-def _summary(i: int, layouts: list[tuple], rounds: list[list[dict]]) -> dict:
-    """Layout ``i`` over the rounds: its first round's record, each round's rate and its speedup
-    over the same backend's single worker in that round, and the medians."""
-    backend = layouts[i][0]
-    base = next((j for j, (b, n, _) in enumerate(layouts) if b == backend and n == 1), None)
-    records = [r[i] for r in rounds]
-    if any("env_steps_per_s" not in r for r in records):
-        return next(r for r in records if "env_steps_per_s" not in r)  # the error
-    summary = {**records[0], "env_steps_per_s": [r["env_steps_per_s"] for r in records],
-               "updates_per_s": [r["updates_per_s"] for r in records],
-               "host_cpu": [r["host_cpu"] for r in records]}
+def _round(layouts: list[tuple], common: list[str]) -> dict:
+    """One round: each backend's single worker, then each of its other layouts between the machine's
+    parallel ceiling and a new single-worker measurement: 1, (ceiling, 2x1, 1), (ceiling, 2x4, 1), ...
+
+    Returns ``records`` (layout index -> its record; a single worker's holds every measurement of
+    it in ``runs``), ``baselines`` (layout index -> the single-worker records just before and after
+    it) and ``ceilings`` (layout index -> the parallel ceiling measured right before it).
+    """
+    def measure(layout: tuple) -> dict:
+        b, n, k = layout
+        return _in_subprocess("--one", b, str(n), str(k), *common)
+
+    records, baselines, ceilings = {}, {}, {}
+    for backend in dict.fromkeys(b for b, _, _ in layouts):
+        indices = [i for i, (b, _, _) in enumerate(layouts) if b == backend]
+        base = next((i for i in indices if layouts[i][1] == 1), None)
+        previous = measure(layouts[base]) if base is not None else None
+        runs = [previous] if previous else []
+        for i in indices:
+            if i == base:
+                continue
+            if base is not None:
+                ceilings[i] = parallel_ceiling()
+            records[i] = measure(layouts[i])
+            if base is not None:
+                after = measure(layouts[base])
+                baselines[i], previous = [previous, after], after
+                runs.append(after)
+        if base is not None:
+            records[base] = {**runs[0], "runs": runs}
+    return {"records": records, "baselines": baselines, "ceilings": ceilings}
+
+
+def _summary(i: int, layouts: list[tuple], rounds: list[dict]) -> dict:
+    """Layout ``i`` over the rounds: its first round's record, each round's rate, and for a layout
+    with a single-worker base its speedup over the mean of the two base measurements around it,
+    beside the parallel ceiling measured right before it; medians and ranges over the rounds."""
+    records = [r["records"][i] for r in rounds]
+    every = [run for r in records for run in r.get("runs", [r])]
+    if any("env_steps_per_s" not in r for r in every):
+        return next(r for r in every if "env_steps_per_s" not in r)  # the error
+    summary = {**{k: v for k, v in records[0].items() if k != "runs"}}
+    if "runs" in records[0]:  # a single worker: all its measurements, each round's in turn
+        summary["env_steps_per_s"] = [run["env_steps_per_s"] for run in every]
+        summary["updates_per_s"] = [run["updates_per_s"] for run in every]
+        summary["host_cpu"] = [run["host_cpu"] for run in every]
+    else:
+        summary["env_steps_per_s"] = [r["env_steps_per_s"] for r in records]
+        summary["updates_per_s"] = [r["updates_per_s"] for r in records]
+        summary["host_cpu"] = [r["host_cpu"] for r in records]
     summary["env_steps_per_s_median"] = statistics.median(summary["env_steps_per_s"])
     summary["updates_per_s_median"] = statistics.median(summary["updates_per_s"])
-    if base is not None and all("env_steps_per_s" in r[base] for r in rounds):
-        summary["env_speedup_vs_1"] = [round(r[i]["env_steps_per_s"] / r[base]["env_steps_per_s"], 2) for r in rounds]
-        summary["env_speedup_vs_1_median"] = statistics.median(summary["env_speedup_vs_1"])
+    if all(i in r["baselines"] for r in rounds):
+        bases = [r["baselines"][i] for r in rounds]
+        if any("env_steps_per_s" not in b for pair in bases for b in pair):
+            return next(b for pair in bases for b in pair if "env_steps_per_s" not in b)
+        base_env = [statistics.mean(b["env_steps_per_s"] for b in pair) for pair in bases]
+        base_updates = [statistics.mean(b["updates_per_s"] for b in pair) for pair in bases]
+        summary["baseline_env_steps_per_s"] = [round(x, 1) for x in base_env]
+        summary["parallel_ceiling"] = [r["ceilings"][i] for r in rounds]
+        speedups = [round(r["env_steps_per_s"] / b, 2) for r, b in zip(records, base_env)]
+        summary["env_speedup_vs_1"] = speedups
+        summary["env_speedup_vs_1_median"] = statistics.median(speedups)
+        summary["env_speedup_vs_1_range"] = [min(speedups), max(speedups)]
         summary["updates_speedup_vs_1_median"] = statistics.median(
-            round(r[i]["updates_per_s"] / r[base]["updates_per_s"], 2) for r in rounds)
+            round(r["updates_per_s"] / b, 2) for r, b in zip(records, base_updates))
     return summary
 
 

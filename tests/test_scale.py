@@ -178,12 +178,16 @@ def test_bench_scale_reports_each_layout_against_one_process():
     report = json.loads(done.stdout[done.stdout.index("{"):])
     single, pool = report["layouts"]
     assert 0 < report["parallel_ceiling_median"] <= 2.5 and len(report["parallel_ceiling"]) == 1
+    assert pool["parallel_ceiling"] == report["parallel_ceiling"]  # measured right before the pool
     assert (single["simulators"], pool["simulators"]) == (1, 4)
+    assert len(single["env_steps_per_s"]) == len(single["host_cpu"]) == 2  # just before and just after the pool
     for layout in (single, pool):
         assert layout["env_steps_per_s_median"] > 0 and layout["updates_per_s_median"] > 0
-        (shares,) = layout["host_cpu"]
-        assert shares["busy"] > 0 and abs(sum(shares.values()) - 1) < 0.01
-    assert single["env_speedup_vs_1"] == [1.0]
-    assert pool["env_speedup_vs_1_median"] == round(pool["env_steps_per_s"][0] / single["env_steps_per_s"][0], 2)
+        for shares in layout["host_cpu"]:
+            assert shares["busy"] > 0 and abs(sum(shares.values()) - 1) < 0.01
+    baseline = sum(single["env_steps_per_s"]) / 2
+    assert pool["baseline_env_steps_per_s"] == [round(baseline, 1)] and "env_speedup_vs_1" not in single
+    assert pool["env_speedup_vs_1"] == [round(pool["env_steps_per_s"][0] / baseline, 2)]
+    assert pool["env_speedup_vs_1_median"] == pool["env_speedup_vs_1"][0] == pool["env_speedup_vs_1_range"][0]
     assert pool["cpu_ms_per_frame"]["workers"] > 0 and pool["peak_rss_mb"]["largest_worker"] > 0
     assert single["peak_rss_mb"]["largest_worker"] is None
