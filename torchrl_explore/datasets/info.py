@@ -84,7 +84,7 @@ def strip_figure(path: str | os.PathLike, per_label: int = 3, topics: Topics = T
     evenly over the recording, in time order. Reads the whole file (meant for samples).
 
     Returns:
-        A matplotlib ``Figure`` (save it with :func:`torchrl_explore.plots.save_figure`).
+        A matplotlib ``Figure`` (save it with :func:`torchrl_explore.maps.save_figure`).
     """
     from ..maps import Figure  # the project's matplotlib set-up (Agg backend)
     from .reader import read_recording
