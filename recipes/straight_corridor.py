@@ -28,10 +28,12 @@ def main(argv=None, on_iteration=None):
     torch.manual_seed(run.seed)
     np.random.seed(run.seed)  # TorchRL's prioritised sampler draws from numpy's global RNG
 
-    # Env: the simulator, then the frozen perception CNN as a TorchRL transform (features 64x15x20).
-    # With workers or Ray the collector builds its own envs from the factory.
-    make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception)
-    env = make_env() if scale.exact_resume else None
+    # Env: the simulator (pybullet, or --backend batched: --envs robots in torch), then the frozen
+    # perception CNN as a TorchRL transform (features 64x15x20). With workers or Ray the collector
+    # builds its own envs from the factory.
+    make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception,
+                        scale.backend, scale.envs)
+    env = make_env() if scale.in_process else None
     if env is not None:
         env.set_seed(run.seed)
 
@@ -50,7 +52,7 @@ def main(argv=None, on_iteration=None):
     evaluator = Evaluator(run.out, actor, config, run.env_world, run.perception, run.name, run.seed)
 
     # Checkpoints hold every part above; a resumed run restores them all before collecting.
-    checkpointer = Checkpointer(run.out, buffer=buffer, env=env, parts=dict(
+    checkpointer = Checkpointer(run.out, buffer=buffer, env=env if scale.exact_resume else None, parts=dict(
         actor=actor, loss=loss_module, optimizer=optimizer, scheduler=scheduler, greedy=greedy, evaluation=evaluator))
     state = checkpointer.restore() if run.resumed else TrainState()
     state.start_episodes(scale.simulators, keep=scale.exact_resume)

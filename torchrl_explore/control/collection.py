@@ -19,6 +19,7 @@ environment frames, one gradient step each, whatever the layout.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
 import signal
@@ -37,6 +38,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..compat import pool_inboxes, pool_processes
 
 RAY_INSTALL = "pip install 'torchrl_explore[ray]'"
+BACKENDS = ("pybullet", "batched")
 
 
 class WorkerError(RuntimeError):
@@ -52,20 +54,33 @@ class Scale:
         ray: ``None`` = processes on this machine; ``"local"`` = a Ray cluster started here for
             this run; otherwise the address of a running cluster (``"auto"``, ``"HOST:6379"``).
         envs_per_worker: simulators in each worker process (not with Ray). A worker steps one
-            while the others wait for their actions, so it is never idle: on a quiet 2-core
-            machine 2 workers of 1 ran 124 frames/s and 2 of 4 157, against 81-94 for one
-            process (README, Scale).
+            while the others wait for their actions, so it is never idle (README, Scale).
+        backend: "pybullet" (the reference simulator) or "batched" (:class:`~torchrl_explore.batched.BatchedCorridorEnv`:
+            ``envs`` robots stepped at once in torch, in this process, on the run's device).
+        envs: robots of the batched backend; every collector step is one frame of each.
+        updates_per_batch: gradient steps per collector step of the batched backend (the
+            pybullet layouts make one per frame).
     """
 
     workers: int = 1
     ray: str | None = None
     envs_per_worker: int = 4
+    backend: str = "pybullet"
+    envs: int = 1
+    updates_per_batch: int = 1
 
     def __post_init__(self):
-        for name in ("workers", "envs_per_worker"):
+        for name in ("workers", "envs_per_worker", "envs", "updates_per_batch"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "batched" and (self.workers > 1 or self.ray is not None):
+            raise ValueError("--backend batched steps all its robots in this process: use --envs N, not --workers or --ray")
+        if self.backend == "pybullet" and (self.envs > 1 or self.updates_per_batch > 1):
+            raise ValueError("--envs and --updates-per-batch go with --backend batched; pybullet simulators scale "
+                             "with --workers")
         if self.ray is not None:
             try:
                 import ray  # noqa: F401
@@ -73,14 +88,29 @@ class Scale:
                 raise ValueError(f"--ray needs the ray package ({e}); install it with {RAY_INSTALL}") from e
 
     @property
-    def exact_resume(self) -> bool:
-        """Whether a checkpoint can hold the running episode (only the in-process env's)."""
+    def in_process(self) -> bool:
+        """Whether the simulators run in this process (one pybullet env, or the batched backend)."""
         return self.workers == 1 and self.ray is None
+
+    @property
+    def exact_resume(self) -> bool:
+        """Whether a checkpoint can hold the running episode (only the in-process pybullet env's)."""
+        return self.in_process and self.backend == "pybullet"
 
     @property
     def simulators(self) -> int:
         """Simulators stepping at once: one episode tracker each."""
+        if self.backend == "batched":
+            return self.envs
         return self.workers * (self.envs_per_worker if self.ray is None and self.workers > 1 else 1)
+
+    @property
+    def updates_per_step(self) -> int:
+        """Gradient steps per item of :func:`iter_frames` (a frame, or a batched backend's batch)."""
+        return self.updates_per_batch if self.backend == "batched" else 1
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 class PoolCollector:
@@ -238,9 +268,11 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
                              init_random_frames=init_random_frames, device=device)
     # total_frames=-1: the trainer stops the loop itself, so the collector never closes the env
     # before the final checkpoint has saved its episode.
-    common = dict(frames_per_batch=scale.workers, total_frames=-1, device=device,
-                  init_random_frames=init_random_frames)
+    common = dict(frames_per_batch=scale.envs if scale.backend == "batched" else scale.workers, total_frames=-1,
+                  device=device, init_random_frames=init_random_frames)
     if scale.ray is None:
+        if not scale.exact_resume:  # the batched backend: a resumed run starts new episodes
+            env.set_seed(seed)
         return Collector(env, policy, auto_register_policy_transforms=False, **common)
     ray_init = ({"num_cpus": scale.workers + 1, "include_dashboard": False, "log_to_driver": False}
                 if scale.ray == "local" else {"address": scale.ray, "log_to_driver": False})
@@ -260,8 +292,10 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
     return collector
 
 
-def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[tuple[int, TensorDictBase]]:
-    """``(simulator, frame)`` pairs, in collection order; a frame has batch size ``[1]``.
+def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Iterator[tuple[list[int], TensorDictBase]]:
+    """``(simulators, transitions)`` in collection order: with the pybullet layouts one frame at a
+    time (batch size ``[1]``, so that each gets its gradient step), with the batched backend one
+    frame of every robot (batch size ``[envs]``).
 
     The policy's weights are pushed to remote copies before each new batch is collected. A
     dead or failing worker becomes one :class:`WorkerError` naming it (a Ray collector by its
@@ -276,8 +310,11 @@ def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Itera
         except _ray_failures() as e:
             raise WorkerError(_describe_ray_failure(e, collector)) from e
         data = data.reshape(-1)
-        simulators = data.pop("env_index").tolist() if "env_index" in data.keys() else range(data.numel())
-        yield from zip(simulators, data.split(1))
+        simulators = data.pop("env_index").tolist() if "env_index" in data.keys() else list(range(data.numel()))
+        if scale.backend == "batched":
+            yield simulators, data
+        else:
+            yield from (([sim], frame) for sim, frame in zip(simulators, data.split(1)))
         try:
             collector.update_policy_weights_()
         except _ray_failures() as e:

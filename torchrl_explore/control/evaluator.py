@@ -13,7 +13,7 @@ from pathlib import Path
 
 from . import run_folder
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, rank_episodes, run_test_episodes
-from .state import TrainState
+from .state import TrainState, passed
 from .train_env import actor_input_transform, make_test_env
 
 COMMANDS = ("left", "forward", "right")
@@ -44,16 +44,14 @@ class Evaluator:
     def load_state_dict(self, state: dict) -> None:
         self.states = state["eval_states"]
 
-    def _test_due(self, iteration: int) -> bool:
-        return iteration % self.config.test_every == 0 or iteration == self.config.iterations
-
-    def __call__(self, state: TrainState, log) -> float | None:
-        """Log what is due at ``state.iteration``; returns the test's mean score if one ran."""
+    def __call__(self, state: TrainState, log, since: int) -> float | None:
+        """Log what fell due between iteration ``since`` and ``state.iteration``; returns the
+        test's mean score if one ran."""
         it = state.iteration
-        if it % self.config.q_every == 0:
+        if passed(since, it, self.config.q_every):
             for command, q in zip(COMMANDS, mean_q(self.actor, self.states)):
                 log("eval/q_" + command, q, it)
-        if not self._test_due(it):
+        if not (passed(since, it, self.config.test_every) or it == self.config.iterations):
             return None
         tests = run_test_episodes(self.env, self.policy, self.config.test_episodes, self.config.test_max_steps,
                                   seed=self.seed * 100_003 + it)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..envs.corridor_env import world_specs
 from . import run_folder
-from .collection import Scale, WorkerError
+from .collection import BACKENDS, Scale, WorkerError
 from .config import PRESETS, DQNConfig, preset
 from .metrics import MetricLog, make_logger
 
@@ -103,7 +103,9 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
                         help=f"built-in world, world file or 'random'; several: one drawn per episode "
                              f"(default: {world})")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="torch device of the networks")
+    parser.add_argument("--device", default="cpu",
+                        help="torch device of the networks, the replay buffer, the CNN and the batched backend "
+                             "(e.g. cuda)")
     parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
     parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
@@ -126,6 +128,13 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
                         help="collect with TorchRL's Ray collectors, --workers of them: on a local cluster "
                              "started for the run, or on the cluster at ADDRESS (e.g. auto, HOST:6379); "
                              "needs pip install 'torchrl_explore[ray]'")
+    parser.add_argument("--backend", choices=BACKENDS, default="pybullet",
+                        help="simulator: pybullet (the reference, default) or batched (N robots stepped at once "
+                             "in torch, CPU or CUDA, checked against pybullet)")
+    parser.add_argument("--envs", type=int, default=1, metavar="N",
+                        help="robots of the batched backend; each collector step is one frame of each (default 1)")
+    parser.add_argument("--updates-per-batch", type=int, default=1, metavar="K",
+                        help="gradient steps per collector step of the batched backend (default 1)")
     return parser
 
 
@@ -137,7 +146,8 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     """
     parser = build_parser(world, default_preset, description)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    scale = Scale(args.workers, args.ray, args.envs_per_worker)
+    scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch)
+    _check_device(args.device)
     if args.resume:
         out = Path(args.resume)
         saved = run_folder.read_config(out)
@@ -160,11 +170,21 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     # run folder's files, so that an unavailable logger fails before anything is written.
     logger = make_logger(args.logger, out)
     if not args.resume:
-        run_folder.create(out, config, worlds, seed, perception)
+        run_folder.create(out, config, worlds, seed, perception, layout=scale.to_dict())
     return Run(out=out, config=config, worlds=worlds, seed=seed,
                perception=str(perception) if perception is not None else None, resumed=bool(args.resume),
                device=args.device, threads=args.threads, scale=scale, log=MetricLog(logger),
                progress=not args.no_progress, plots=not args.no_plots, logger=args.logger)
+
+
+def _check_device(device: str) -> None:
+    """Refuse a device torch cannot use here (e.g. cuda on a machine without a GPU), naming it."""
+    import torch
+
+    try:
+        torch.empty(0, device=device)
+    except (RuntimeError, AssertionError) as e:
+        raise ValueError(f"--device {device}: not available here ({str(e).splitlines()[0][:150]})") from e
 
 
 @contextlib.contextmanager
@@ -244,6 +264,9 @@ def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perceptio
         argv += ["--workers", str(scale.workers), "--envs-per-worker", str(scale.envs_per_worker)]
         if scale.ray is not None:
             argv += ["--ray", scale.ray]
+        if scale.backend != "pybullet":
+            argv += ["--backend", scale.backend, "--envs", str(scale.envs), "--updates-per-batch",
+                     str(scale.updates_per_batch)]
     if logger is not None:
         argv += ["--logger", logger]
     return load_recipe(recipe).main(argv, on_iteration=on_iteration)

@@ -50,8 +50,9 @@ def read_worlds(out: Path) -> list:
     return [w if w == RANDOM_WORLDS else parse_world(w, source=str(out / "worlds.json")) for w in items]
 
 
-def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception) -> None:
-    """Start a run folder; refuses one that already holds a run (use resume instead)."""
+def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception, layout: dict | None = None) -> None:
+    """Start a run folder; refuses one that already holds a run (use resume instead). ``layout``:
+    the simulators it started with (backend, workers, envs; a resume may use others)."""
     if (out / "config.json").exists():
         raise RunFolderError(f"{out} already holds a run; pass --resume {out} to continue it, or another --out")
     out.mkdir(parents=True, exist_ok=True)
@@ -61,6 +62,7 @@ def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception) ->
         "world": world_label(worlds),
         "seed": seed,
         "perception": str(perception) if perception is not None else None,
+        "layout": layout,
         "versions": _versions(),
     }
     write_text(out / "config.json", json.dumps(meta, indent=2))

@@ -36,3 +36,9 @@ class TrainState:
         continue (``keep``: the single-process layout) and their number matches, else reset."""
         if not keep or len(self.episode_return) != simulators:
             self.episode_return, self.episode_steps = [0.0] * simulators, [0] * simulators
+
+
+def passed(before: int, now: int, every: int) -> bool:
+    """Whether the iteration count went past a multiple of ``every`` from ``before`` to ``now``
+    (one frame adds one; a batched backend's step adds one per robot)."""
+    return now // every > before // every

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from torchrl.envs import EnvBase, TransformedEnv
 
+from ..batched import BatchedCorridorEnv
 from ..envs import CorridorEnv, make_gym_env
 from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
@@ -28,8 +29,11 @@ class TrainEnv:
         world: what :class:`~torchrl_explore.envs.CorridorEnv` takes (a world, "random", a list).
         perception: perception checkpoint; ``None`` = the shipped weights.
         overrides: :class:`~torchrl_explore.envs.EnvConfig` fields (the DQN config's ``env``).
-        device: device of the env's tensors.
+        device: device of the env's tensors (and of the batched backend's simulation).
         finetune: the CNN is the actor's (end to end); the transform only preprocesses.
+        backend: "pybullet" (one simulator) or "batched" (``envs`` robots in one
+            :class:`~torchrl_explore.batched.BatchedCorridorEnv`).
+        envs: robots of the batched backend.
     """
 
     world: object
@@ -37,12 +41,16 @@ class TrainEnv:
     overrides: dict
     device: str = "cpu"
     finetune: bool = False
+    backend: str = "pybullet"
+    envs: int = 1
 
     def simulator(self) -> EnvBase:
+        if self.backend == "batched":
+            return BatchedCorridorEnv(self.world, num_envs=self.envs, device=self.device, **self.overrides)
         return make_gym_env(self.world, device=self.device, **self.overrides)
 
     def transform(self):
-        return actor_input_transform(self.perception, self.finetune, del_keys=True)
+        return actor_input_transform(self.perception, self.finetune, del_keys=True).to(self.device)
 
     def __call__(self) -> TransformedEnv:
         return TransformedEnv(self.simulator(), self.transform())

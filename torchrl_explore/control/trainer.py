@@ -23,7 +23,7 @@ from .collection import WorkerError, iter_frames
 from .evaluator import Evaluator
 from .learner import Learner
 from .recipe import Run
-from .state import TrainState
+from .state import TrainState, passed
 
 PHASES = ("collect", "sample", "update", "evaluate", "checkpoint")
 
@@ -84,31 +84,36 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
     try:
         while state.iteration < config.iterations:
             with timings("collect"):
-                simulator, data = next(frames)            # one env step; its frame's CNN features
-                state.iteration = it = state.iteration + 1
-                buffer.extend(data.select(*learner.in_keys))  # the transition, as the loss reads it
+                simulators, data = next(frames)  # one env step (of every robot, batched); the CNN's features
+                data, simulators = data[: config.iterations - state.iteration], simulators[: config.iterations - state.iteration]
+                before, state.iteration = state.iteration, state.iteration + data.numel()
+                it = state.iteration
+                buffer.extend(data.select(*learner.in_keys))  # the transitions, as the loss reads them
                 greedy.step(data.numel())
-                _track_episode(state, data, log, it, simulator)
+                _track_episodes(state, data, log, it, simulators)
             if len(buffer) >= max(config.learning_starts, config.batch_size):
-                with timings("sample"):
-                    batch = buffer.sample()
-                with timings("update"):
-                    loss = learner.loss(batch)  # y = r if s' is terminal, else r + gamma max_a' Q(s', a'); (y - Q(s, a))^2
-                    learner.step(batch, loss)
-                    log("train/loss", loss.item(), it)
-                    log("train/lr", learner.lr, it)
+                losses = []
+                for _ in range(run.scale.updates_per_step):
+                    with timings("sample"):
+                        batch = buffer.sample()
+                    with timings("update"):
+                        loss = learner.loss(batch)  # y = r if s' is terminal, else r + gamma max_a' Q(s', a'); (y - Q(s, a))^2
+                        learner.step(batch, loss)
+                        losses.append(loss.item())
+                log("train/loss", sum(losses) / len(losses), it)
+                log("train/lr", learner.lr, it)
             log("train/epsilon", greedy.eps.item(), it)
             with timings("evaluate"):
-                mean_score = evaluator(state, log)
+                mean_score = evaluator(state, log, since=before)
                 if mean_score is not None:
                     bar.set_postfix(test_score=f"{mean_score:.1f}")
-            if it % config.checkpoint_every == 0 or it == config.iterations:
+            if passed(before, it, config.checkpoint_every) or it == config.iterations:
                 with timings("checkpoint"):
                     for phase, seconds in timings.seconds.items():
                         log(f"time/{phase}", seconds, it)
                     log.flush()
                     checkpointer.save(state)
-            bar.update(1)
+            bar.update(it - before)
             if on_iteration is not None:
                 on_iteration(it)
     except WorkerError as e:
@@ -132,13 +137,21 @@ def _last_checkpoint(out: Path) -> str:
     return f"its last checkpoint ({latest.read_text().strip()}) is intact" if latest.exists() else "no checkpoint yet"
 
 
-def _track_episode(state: TrainState, data, log, it: int, simulator: int) -> None:
-    state.episode_return[simulator] += data["next", "reward"].sum().item()
-    state.episode_steps[simulator] += 1
-    if data["next", "done"].any():
-        log("train/episode_score", state.episode_return[simulator], it)
-        log("train/episode_steps", state.episode_steps[simulator], it)
-        state.episode_return[simulator], state.episode_steps[simulator] = 0.0, 0
+def _track_episodes(state: TrainState, data, log, it: int, simulators: list[int]) -> None:
+    """Add each frame's reward to its simulator's running episode; log the mean score and length
+    of the episodes that ended with these frames."""
+    rewards = data["next", "reward"].reshape(len(simulators), -1).sum(-1).tolist()
+    done = data["next", "done"].reshape(len(simulators), -1).any(-1).tolist()
+    ended = []
+    for sim, reward, finished in zip(simulators, rewards, done):
+        state.episode_return[sim] += reward
+        state.episode_steps[sim] += 1
+        if finished:
+            ended.append((state.episode_return[sim], state.episode_steps[sim]))
+            state.episode_return[sim], state.episode_steps[sim] = 0.0, 0
+    if ended:
+        log("train/episode_score", sum(score for score, _ in ended) / len(ended), it)
+        log("train/episode_steps", sum(steps for _, steps in ended) / len(ended), it)
 
 
 __all__ = ["PHASES", "TrainResult", "Timings", "train_loop"]
