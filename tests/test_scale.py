@@ -85,7 +85,7 @@ def test_pool_frames_chain_per_simulator(perception):
                               init_random_frames=20, device="cpu")
     last, episodes, keys = {}, 0, set()
     try:
-        for count, (sim, frame) in enumerate(iter_frames(collector, scale)):
+        for count, ([sim], frame) in enumerate(iter_frames(collector, scale)):
             keys.add(frozenset(frame.keys(True, True)))
             if sim in last:
                 before = last[sim]

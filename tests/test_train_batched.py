@@ -1,0 +1,68 @@
+"""Training on the batched backend: the same recipes and run folder, a batch per collector step."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from conftest import train
+
+from torchrl_explore.control import run_folder
+from torchrl_explore.control.collection import Scale
+from torchrl_explore.control.config import preset
+from torchrl_explore.control.recipe import load_recipe
+from torchrl_explore.perception.checkpoint import save_checkpoint
+from torchrl_explore.perception.model import PerceptionNet
+
+TINY = dict(iterations=48, hidden=(16, 8, 8), buffer_size=64, batch_size=8, learning_starts=8, q_every=10,
+            test_every=20, test_episodes=1, test_max_steps=6, checkpoint_every=16, eval_states=4, eps_steps=40)
+BATCHED = Scale(backend="batched", envs=8, updates_per_batch=3)
+
+
+@pytest.fixture(scope="module")
+def perception(tmp_path_factory):
+    torch.manual_seed(0)
+    return str(save_checkpoint(tmp_path_factory.mktemp("perc") / "perception.pt", PerceptionNet()))
+
+
+def test_a_batched_run_trains_k_steps_per_batch_and_resumes(tmp_path, perception):
+    run = tmp_path / "run"
+    result = train(preset("tuned", **TINY), "circular_corridor", run, seed=2, perception=perception, scale=BATCHED)
+    assert result.iterations == 48  # frames: 6 batches of 8 robots
+    metrics = run_folder.read_metrics(run)
+    assert metrics["train/epsilon"][0] == [8, 16, 24, 32, 40, 48]
+    assert metrics["train/loss"][0] == [8, 16, 24, 32, 40, 48]  # learning starts at 8 frames, one row per batch
+    assert result.timings["update"] > 0 and metrics["eval/q_forward"][0] == [16, 24, 32, 40]  # each 10 passed
+    assert metrics["eval/test_score"][0] == [24, 40, 48]  # 20 passed at 24, 40 at 40, and the last
+    assert (run / "checkpoints" / "latest").read_text() == "it_000048"
+    layout = json.loads((run / "config.json").read_text())["layout"]
+    assert (layout["backend"], layout["envs"], layout["updates_per_batch"]) == ("batched", 8, 3)
+    # one resume to a total that is not a multiple of the batch: it stops at exactly that frame
+    assert train(None, None, run, resume=True, iterations=60, scale=BATCHED).iterations == 60
+    assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [56, 60]
+
+
+def test_batched_options_are_checked_before_any_run_folder(tmp_path):
+    recipe = load_recipe("circular_corridor")
+    out = ["--out", str(tmp_path / "x")]
+    with pytest.raises(ValueError, match="--envs and --updates-per-batch go with --backend batched"):
+        recipe.main(["--envs", "4", *out])
+    with pytest.raises(ValueError, match="use --envs N, not --workers or --ray"):
+        recipe.main(["--backend", "batched", "--workers", "2", *out])
+    with pytest.raises(ValueError, match="--envs must be a whole number >= 1"):
+        recipe.main(["--backend", "batched", "--envs", "0", *out])
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="--device cuda: not available here"):
+            recipe.main(["--backend", "batched", "--device", "cuda", *out])
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_a_batched_run_on_cuda(tmp_path, perception):
+    run = tmp_path / "cuda"
+    argv = ["--backend", "batched", "--envs", "64", "--updates-per-batch", "2", "--device", "cuda", "--iterations",
+            "640", "--perception", perception, "--out", str(run), "--no-plots", "--no-progress",
+            "--set", "learning_starts=64", "--set", "test_every=640", "--set", "test_max_steps=10"]
+    assert load_recipe("circular_corridor").main(argv).iterations == 640
+    assert torch.load(run / "policy.pt", weights_only=True)["control"]
