@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ..envs.corridor_env import TURN_SIGN
+from ..commands import TURN_SIGN
 from ..sim import RobotConfig, SimConfig
 from .motion import REST
 

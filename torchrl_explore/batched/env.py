@@ -187,7 +187,7 @@ class BatchedCorridorEnv(EnvBase):
                 "previous": torch.full_like(which, motion.REST), "steps": torch.zeros_like(which),
                 "cause": torch.full_like(which, RUNNING), "distance": zero, "progress": zero, "ground_low": zero,
                 "ground_high": zero, "since_new_ground": torch.zeros_like(which), "moves": pose[:, None, :2],
-                "moves_seen": torch.ones_like(which), "depth": depth, "min_depth": depth.flatten(1).amin(-1),
+                "moves_seen": torch.ones_like(which), "depth": depth, "min_depth": depth.amin(dim=(1, 2)),
             }
             for key, value in values.items():  # out of place: the tensors handed out before stay as they were
                 st[key] = st[key].index_put((which,), value.to(st[key].dtype).expand_as(st[key][which]))
@@ -212,7 +212,7 @@ class BatchedCorridorEnv(EnvBase):
         world = st["world"]
         xy = pose[:, :2]
         depth = self._render(pose, world)
-        min_depth = depth.flatten(1).amin(-1)
+        min_depth = depth.amin(dim=(1, 2))
         st["steps"] = st["steps"] + 1
         st["distance"] = st["distance"] + torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
         s = progress.project(self.packed, world, xy)

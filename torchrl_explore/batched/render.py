@@ -30,6 +30,11 @@ from ..sim.camera import vertical_fov
 from ..sim.config import CameraConfig
 
 
+#: A slot whose upright sides show in at most this share of the batch's columns is painted on
+#: those columns only, gathered (cheaper than a pass over every pixel of the batch).
+SPARSE = 0.3
+
+
 class Boxes(NamedTuple):
     """N x S upright boxes (walls, box obstacles): rectangles extruded from the floor."""
 
@@ -120,6 +125,7 @@ class DepthRaycaster:
         levels = torch.unique(torch.cat(heights)).tolist()
         key, top_in, top_out, height, hides = (torch.cat(p, -1) for p in zip(*parts))
         shown, index, low = _visible(key, height, hides, levels=levels, eye_height=h, max_range=cam.max_range)
+        height = height.expand_as(key)
         near, top_in, top_out, height = (v.gather(-1, index) for v in (key, top_in, top_out, height))
         solid = shown & (index >= boxes.valid.shape[1])
         # TinyRenderer clips at the near plane; nothing real is that close to the eye in any case
@@ -127,11 +133,17 @@ class DepthRaycaster:
         lo, hi = self._row_runs(shown & ~solid, near, height)
         # Painted column by column (N, W, H), then turned into an image: each pixel keeps the
         # nearest side that covers it, the floor, or the clamp.
-        depth = self.background.expand(pose.shape[0], self.lateral.shape[0], -1).clone()
-        upright = (shown & ~solid).flatten(0, 1).any(0).tolist()
+        depth = self.background.expand(pose.shape[0], self.lateral.shape[0], -1)
+        upright = shown & ~solid
+        share = upright.flatten(0, 1).float().mean(0).tolist()  # of the columns, per slot
+        depth = depth.clone()
         for k in range(near.shape[-1]):
-            if upright[k]:
+            if share[k] > SPARSE:  # most columns: one pass over the whole batch
                 torch.minimum(depth, self._runs(lo[..., k], hi[..., k]).add_(near[..., k, None]), out=depth)
+            elif share[k] > 0:  # a few columns: gathered, painted, put back
+                n, w = torch.nonzero(upright[..., k], as_tuple=True)
+                side = self._runs(lo[n, w, k], hi[n, w, k]).add_(near[n, w, k, None])
+                depth[n, w] = torch.minimum(depth[n, w], side)
             n, w = torch.nonzero(solid[..., k], as_tuple=True)
             if n.numel():
                 side = _trace_side(planes[n, w, index[n, w, k] - boxes.valid.shape[1]], self.slope, h, height[n, w, k])
@@ -140,7 +152,7 @@ class DepthRaycaster:
             d = (height[..., k, None] - h) / self.slope
             seen = shown[..., k, None] & (self.slope < 0) & (d >= top_in[..., k, None]) & (d <= top_out[..., k, None])
             torch.where(seen, torch.minimum(depth, d), depth, out=depth)
-        depth = depth.transpose(1, 2).contiguous()
+        depth = depth.transpose(1, 2)  # (N, H, W), a view: whoever stores it makes the copy once
         if cam.native_downsample > 1:
             depth = torch.nn.functional.avg_pool2d(depth[:, None], cam.native_downsample)[:, 0]
         return depth
@@ -167,8 +179,9 @@ class DepthRaycaster:
 
 
 def _box_hits(g: Boxes, eye, fwd, left, lateral):
-    """Per column and box (N, W, S): entry depth (inf for a miss), entry and exit, height, and
-    whether it hides what is behind it (every box it meets: its side spans the floor to its top)."""
+    """Per column and box (N, W, S): entry depth (inf for a miss), entry and exit, height (N, 1,
+    S), and whether it hides what is behind it (every box it meets: its side spans the floor to
+    its top)."""
     rel = eye[:, None, :] - g.center  # (N, S, 2), in the world frame
     cos, sin = g.axis[..., 0], g.axis[..., 1]
 
@@ -183,12 +196,12 @@ def _box_hits(g: Boxes, eye, fwd, left, lateral):
     f_out = torch.maximum(t1, t2).amin(-1)
     hit = g.valid[:, None, :] & (f_in <= f_out) & (f_out > 0)
     f_in = torch.where(hit, f_in.clamp(min=0), math.inf)
-    return f_in, f_in, f_out, g.height[:, None, :].expand_as(f_in), hit
+    return f_in, f_in, f_out, g.height[:, None, :], hit
 
 
 def _solid_hits(g: Solids, eye, fwd, left, lateral, eye_height: float, max_range: float):
     """Per column and solid (N, W, S): entry depth at the eye's height (inf for a miss), the top
-    outline's entry and exit, the height, whether it hides what is behind it (the ray meets
+    outline's entry and exit, the height (N, 1, S), whether it hides what is behind it (the ray meets
     both outlines, so every height between: near a silhouette it meets only some rows); and last
     the side planes (N, W, S, 4, 3) that bound the solid along the column's ray (see
     :func:`_trace_side`).
@@ -219,7 +232,7 @@ def _solid_hits(g: Solids, eye, fwd, left, lateral, eye_height: float, max_range
         b_hit, u_hit = (b_in <= b_out) & (b_out > 0), (u_in <= u_out) & (u_out > 0)
         key[n, w, s] = torch.where(b_hit | u_hit, entry.clamp(min=0), math.inf)
         t_in[n, w, s], t_out[n, w, s], planes[n, w, s], full[n, w, s] = u_in, u_out, side, b_hit & u_hit
-    return key, t_in, t_out, g.height[:, None, :].expand(N, W, S), full, planes
+    return key, t_in, t_out, g.height[:, None, :], full, planes
 
 
 def _outline(normals, offsets, lift, eye, direction, height, eye_height: float, level):
@@ -269,28 +282,32 @@ def _visible(key, height, hides, levels: list[float], eye_height: float, max_ran
     silhouette) gets a slot of its own where no such nearer one hides it; ``low`` marks the
     slots that may hold a shape lower than the camera (their tops can show).
 
+    ``key`` and ``hides`` are per column and shape (N, W, S), ``height`` per shape (N, 1, S).
+
     Returns:
         shown (N, W, K) bool, index (N, W, K) into the shapes, low (K,) bool
     """
     tall = hides & (height >= eye_height)
-    tall_levels = sorted((lv for lv in levels if lv >= eye_height), reverse=True)
-    shown, indices, low = [], [], []
-    for level in tall_levels:
+    tall_levels = sorted(lv for lv in levels if lv >= eye_height)
+    shown, indices, bests = [], [], []
+    for level in reversed(tall_levels):  # tallest first
         best, index = torch.where(tall & (height >= level), key, math.inf).min(-1, keepdim=True)
         if indices:  # the same shape as the next-taller level's slot: shown in this one only
             shown[-1] &= indices[-1] != index
         shown.append(best < max_range)
         indices.append(index)
-        low.append(False)
+        bests.append(best)
+    low = [False] * len(indices)
     others = ~tall & (key < max_range)
-    for s in torch.nonzero(others.flatten(0, 1).any(0))[:, 0].tolist():
-        own = height[..., s:s + 1]
-        cover = torch.where(tall & (height >= own), key, math.inf).amin(-1, keepdim=True)
-        seen = others[..., s:s + 1] & (key[..., s:s + 1] < cover)
-        if bool(seen.any()):
-            shown.append(seen)
-            indices.append(torch.full_like(seen, s, dtype=torch.long))
-            low.append(bool((seen & (own < eye_height)).any()))
+    if bool(others.any()):
+        if bests:  # the nearest shape that hides a shape of each height: the level at or above it
+            best = torch.cat(bests[::-1] + [torch.full_like(bests[0], math.inf)], -1)  # by level, ascending
+            where = torch.searchsorted(torch.tensor(tall_levels, device=key.device), height.clamp(min=eye_height))
+            others &= key < best.gather(-1, where.expand_as(key))
+        for s in torch.nonzero(others.flatten(0, 1).any(0))[:, 0].tolist():
+            shown.append(others[..., s:s + 1])
+            indices.append(torch.full_like(indices[0] if indices else key[..., :1].long(), s))
+            low.append(bool((others[..., s] & (height[..., s] < eye_height)).any()))
     if not indices:
         empty = key[..., :0]
         return empty.bool(), empty.long(), torch.zeros(0, dtype=torch.bool)
