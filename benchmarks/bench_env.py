@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from torchrl_explore.envs import CorridorEnv
-from torchrl_explore.envs.corridor_env import TURN_SIGN
+from torchrl_explore.commands import TURN_SIGN
 from torchrl_explore.teleop import Expert
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from torchrl_explore.datasets import Recorder
 from torchrl_explore.envs import CorridorEnv
-from torchrl_explore.envs.corridor_env import TURN_SIGN
+from torchrl_explore.commands import TURN_SIGN
 from torchrl_explore.teleop import Expert
 
 TARGET = 0.20

@@ -57,7 +57,7 @@ from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor, make_exploration_policy
 from torchrl_explore.control.recipe import run_recipe as train
 from torchrl_explore.control.train_env import TrainEnv
-from torchrl_explore.envs.corridor_env import world_specs
+from torchrl_explore.worlds import world_specs
 
 WARMUP_FRAMES = 20
 

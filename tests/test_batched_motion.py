@@ -11,7 +11,7 @@ import torch
 from torchrl_explore.batched import motion, progress
 from torchrl_explore.batched.calibrate import OPEN_FLOOR, measure_command_response
 from torchrl_explore.batched.pack import pack_worlds
-from torchrl_explore.envs.corridor_env import TURN_SIGN
+from torchrl_explore.commands import TURN_SIGN
 from torchrl_explore.sim import RobotConfig, Simulation
 from torchrl_explore.worlds import Route, builtin_worlds, clearance, load_world, parse_world
 

@@ -10,6 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
+from .commands import COMMANDS
 from .envs import CorridorEnv
 from .fileio import write_text
 from .maps import save_figure, world_figure
@@ -25,14 +26,13 @@ def demo_drive(world: str | os.PathLike, out: str | os.PathLike, steps: int = 30
     out = Path(out)
     env = CorridorEnv(world)
     expert = Expert(env.world)
-    names = ("left", "forward", "right")
     try:
         obs, info = env.reset(seed=seed)
         trajectories, trail, frames, episodes = [], [tuple(info["pose"][:2])], [], []
         for t in tqdm(range(steps), desc=f"demo {env.world.name}", unit="step"):
             action = expert.act(info["pose"])
             if t % max(steps // 6, 1) == 0 and len(frames) < 6:
-                frames.append((obs["depth"], names[action], t))
+                frames.append((obs["depth"], COMMANDS[action], t))
             obs, _, terminated, truncated, info = env.step(action)
             trail.append(tuple(info["pose"][:2]))
             if terminated or truncated:

@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from ..commands import COMMANDS
 from . import run_folder
 from .evaluation import GreedyPolicy, collect_eval_states, mean_q, rank_episodes, run_test_episodes
 from .state import TrainState, passed
 from .train_env import actor_input_transform, make_test_env
 
-COMMANDS = ("left", "forward", "right")
 
 
 class Evaluator:
@@ -86,4 +86,4 @@ def _log_tests(log, tests, it: int) -> float:
     return mean
 
 
-__all__ = ["COMMANDS", "Evaluator"]
+__all__ = ["Evaluator"]

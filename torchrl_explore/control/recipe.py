@@ -16,7 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..envs.corridor_env import world_specs
+from ..worlds import world_specs
 from . import run_folder
 from .collection import BACKENDS, Scale, WorkerError
 from .config import PRESETS, DQNConfig, preset

@@ -15,7 +15,7 @@ import re
 from collections import Counter
 from pathlib import Path
 
-from ..envs.corridor_env import RANDOM_WORLDS
+from ..worlds import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
 from .evaluation import CIRCLING, GOAL, Episode, evaluate_policy, outcome
 from .run_folder import RunFolderError, read_policy_payload

@@ -21,7 +21,7 @@ import torch
 from .. import __version__
 from ..fileio import atomic_path, write_text
 from ..perception.checkpoint import SHIPPED_PERCEPTION, checkpoint_payload, model_from_checkpoint, read_checkpoint
-from ..envs.corridor_env import RANDOM_WORLDS
+from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
 from .config import DQNConfig
 from .network import ControlNet, control_net, finetuned_perception, make_actor

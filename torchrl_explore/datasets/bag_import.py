@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..envs.corridor_env import FORWARD, LEFT, RIGHT
+from ..commands import FORWARD, LEFT, RIGHT
 from ..fileio import atomic_path
 from .errors import DatasetError
 from .messages import IMAGE, LABEL_NAMES, ODOMETRY, TWIST, UINT8, Topics, depth_from_image, pose_from_odometry

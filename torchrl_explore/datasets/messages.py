@@ -1,7 +1,7 @@
 """The ROS 2 messages of a teleop dataset (and of a policy's drive output): topic names, schemas, and
 numpy <-> message conversions.
 
-Recordings hold the topics of DESIGN.md ("Datasets (MCAP)"). The schemas below are the standard
+Recordings hold the topics of the README ("Teleop datasets"). The schemas below are the standard
 ROS 2 (Humble) message definitions in the ``ros2msg`` form that ``ros2 bag record`` stores in MCAP
 (the top-level definition, then each dependency after a line of 80 ``=`` and ``MSG: pkg/Type``).
 They are written out by hand because no ROS installation is needed here and neither ``mcap`` nor
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..commands import COMMANDS
 from .errors import DatasetError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -29,8 +30,8 @@ FLOAT32_MULTI_ARRAY = "std_msgs/msg/Float32MultiArray"
 #: Depth encodings understood on reading: OpenNI raw millimetres (0 = no reading, REP 118) and
 #: metres as float (NaN = no reading). Recordings are always written as 16UC1.
 DEPTH_ENCODINGS = ("16UC1", "32FC1")
-#: Label values of ``/teleop/command`` by index (the env's actions 0, 1, 2).
-LABEL_NAMES = ("left", "forward", "right")
+#: Label values of ``/teleop/command`` by index: the env's actions 0, 1, 2.
+LABEL_NAMES = COMMANDS
 #: The camera frame of the depth images (REP 103 optical frame naming).
 CAMERA_FRAME = "camera_depth_optical_frame"
 
@@ -79,7 +80,7 @@ SCHEMAS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class Topics:
-    """Topic names of a dataset (DESIGN.md); each is an option of recording, reading and import."""
+    """Topic names of a dataset (README, "Teleop datasets"); each is an option of recording, reading and import."""
 
     depth: str = "/camera/depth/image_raw"
     """``sensor_msgs/msg/Image`` depth frames."""

@@ -34,7 +34,7 @@ from ..control.run_folder import load_policy
 from ..control.shipped import policy_path
 from ..datasets.bag_import import reduce_depth
 from ..datasets.messages import depth_from_image
-from ..envs.corridor_env import TURN_SIGN
+from ..commands import TURN_SIGN
 from ..sim.config import CameraConfig, RobotConfig
 
 #: Frame sizes (width, height) a robot may send: the Kinect's native 640 x 480 and its 2x / 4x binnings.

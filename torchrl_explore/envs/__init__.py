@@ -1,6 +1,7 @@
 """The gymnasium env, its registration and TorchRL factories."""
 
-from .corridor_env import FORWARD, LEFT, RIGHT, CorridorEnv, EnvConfig
+from ..commands import FORWARD, LEFT, RIGHT
+from .corridor_env import CorridorEnv, EnvConfig
 from ..registration import BUILTIN_IDS, GENERIC_ID, WORLD_IDS, register_envs
 from .torchrl_env import make_gym_env
 

@@ -11,23 +11,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..commands import TURN_SIGN
 from ..sim import CameraConfig, RobotConfig, SimConfig, Simulation
-from ..worlds import Route, World, clearance, load_world, parse_world
+from ..worlds import RANDOM_WORLDS, Route, World, clearance, parse_world, world_specs
 from ..worlds.generate import random_world
 
-LEFT, FORWARD, RIGHT = 0, 1, 2
-#: Angular speed sign of each command (+ turns left, counter-clockwise seen from above).
-TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
 START_MODES = ("fixed", "jitter", "route")
 REWARDS = ("paper", "progress")
-RANDOM_WORLDS = "random"
-"""The ``world`` value that draws a new random ring corridor at every reset."""
-
-
-def world_specs(world) -> list:
-    """A world argument (name, path, World, "random", or a list of them) as a list of World | "random"."""
-    items = list(world) if isinstance(world, (list, tuple)) else [world]
-    return [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in items]
 
 
 @dataclass(frozen=True)

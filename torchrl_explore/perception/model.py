@@ -14,8 +14,7 @@ from dataclasses import asdict, dataclass, fields
 import torch
 from torch import nn
 
-COMMANDS = ("left", "forward", "right")
-"""Command names by label: 0 turn left, 1 forward, 2 turn right (the env's Discrete(3))."""
+from ..commands import COMMANDS
 
 INVALID_POLICIES = ("zero", "max_range")
 """What a pixel without a reading (NaN, inf, 0 or negative) becomes; see ``PerceptionConfig.invalid``."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.corridor_env import FORWARD, LEFT, RIGHT
+from ..commands import FORWARD, LEFT, RIGHT
 from ..worlds import Route, World, clearance
 
 

@@ -22,7 +22,7 @@ from typing import IO
 
 import numpy as np
 
-from ..envs.corridor_env import FORWARD, LEFT, RIGHT
+from ..commands import FORWARD, LEFT, RIGHT
 
 #: Key (or escape sequence) -> command.
 KEYMAP = {"a": LEFT, "A": LEFT, "\x1b[D": LEFT, "w": FORWARD, "W": FORWARD, "\x1b[A": FORWARD,

@@ -20,7 +20,9 @@ from tqdm import tqdm
 
 from ..datasets.messages import LABEL_NAMES
 from ..datasets.recorder import DEFAULT_CHUNK_SIZE, Recorder
-from ..envs.corridor_env import RANDOM_WORLDS, TURN_SIGN, CorridorEnv, EnvConfig, world_specs
+from ..commands import TURN_SIGN
+from ..envs.corridor_env import CorridorEnv, EnvConfig
+from ..worlds import RANDOM_WORLDS, world_specs
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import World
 from .expert import Expert, ExpertConfig

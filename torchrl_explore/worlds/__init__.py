@@ -1,9 +1,12 @@
 """World files (JSON): format, validation, built-ins and the route geometry."""
 
 from .route import Route, RoutePoint
-from .world import Obstacle, Wall, World, WorldError, builtin_worlds, clearance, load_world, parse_world
+from .world import (
+    RANDOM_WORLDS, Obstacle, Wall, World, WorldError, builtin_worlds, clearance, load_world, parse_world, world_specs,
+)
 
 __all__ = [
+    "RANDOM_WORLDS",
     "Obstacle",
     "Route",
     "RoutePoint",
@@ -14,4 +17,5 @@ __all__ = [
     "clearance",
     "load_world",
     "parse_world",
+    "world_specs",
 ]

@@ -1,4 +1,4 @@
-"""World files: the JSON format of DESIGN.md, validated into plain dataclasses.
+"""World files: the JSON format (README, "World files"), validated into plain dataclasses.
 
 A world is walls, obstacles, start poses and a route (the corridor's centre line). Loading is
 strict: every malformed input raises one :class:`WorldError` that names the file, the key and the
@@ -289,3 +289,13 @@ class _Validator:
                 self.fail(f"{key}.radius", "required key is missing for a cylinder")
             return Obstacle("cylinder", center, height, radius=self.number(f"{key}.radius", d["radius"], positive=True))
         self.fail(f"{key}.type", f"must be 'box' or 'cylinder', got {kind!r}")
+
+
+RANDOM_WORLDS = "random"
+"""The ``world`` value that draws a new random ring corridor at every reset (worlds/generate.py)."""
+
+
+def world_specs(world) -> list:
+    """A world argument (name, path, World, "random", or a list of them) as a list of World | "random"."""
+    items = list(world) if isinstance(world, (list, tuple)) else [world]
+    return [w if isinstance(w, str) and w == RANDOM_WORLDS else load_world(w) for w in items]

@@ -1,0 +1,13 @@
+"""The three steering commands, defined once for the env, the datasets, perception and control.
+
+The env's ``Discrete(3)`` actions, the teleop labels of ``/teleop/command``, the perception CNN's
+classes and the Q-network's outputs are all these, in this order.
+"""
+
+LEFT, FORWARD, RIGHT = 0, 1, 2
+COMMANDS = ("left", "forward", "right")
+"""Command names by index: 0 turn left, 1 forward, 2 turn right."""
+TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
+"""Angular speed sign of each command (+ turns left, counter-clockwise seen from above)."""
+
+__all__ = ["COMMANDS", "FORWARD", "LEFT", "RIGHT", "TURN_SIGN"]
