@@ -68,6 +68,14 @@ def test_bench_runs_a_benchmark_script(capsys):
     assert main(["bench", "nothing"]) == 2
 
 
+def test_bench_from_an_installed_package_says_it_needs_the_checkout(capsys, monkeypatch, tmp_path):
+    import torchrl_explore.cli as cli
+
+    monkeypatch.setattr(cli, "BENCHMARKS", tmp_path / "site-packages" / "benchmarks")  # as in a wheel's install
+    assert main(["bench", "env"]) == 2
+    assert "the benchmarks are scripts of the project's checkout" in capsys.readouterr().err
+
+
 POLICY = "straight_corridor"  # a shipped policy, by name
 
 

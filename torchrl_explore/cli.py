@@ -137,13 +137,20 @@ def _dataset_import(args) -> None:
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
+def _benchmark_names() -> list[str]:
+    return [p.stem[len("bench_"):] for p in sorted(BENCHMARKS.glob("bench_*.py"))]
+
+
 def _bench(args) -> None:
     import runpy
 
+    if not BENCHMARKS.is_dir():
+        raise FileNotFoundError(f"the benchmarks are scripts of the project's checkout (benchmarks/), not part of the "
+                                f"installed package (looked in {BENCHMARKS}): clone the repository, pip install -e . "
+                                f"there and run torchrl-explore bench from it")
     script = BENCHMARKS / f"bench_{args.name}.py"
     if not script.exists():
-        raise FileNotFoundError(f"no benchmark {args.name!r} in {BENCHMARKS} "
-                                f"(have: {', '.join(p.stem[6:] for p in sorted(BENCHMARKS.glob('bench_*.py')))})")
+        raise FileNotFoundError(f"no benchmark {args.name!r} in {BENCHMARKS} (have: {', '.join(_benchmark_names())})")
     sys.argv = [str(script), *args.args]
     runpy.run_path(str(script), run_name="__main__")
 
@@ -211,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     perception_eval.set_defaults(func=evaluate_perception_main)
 
     bench = sub.add_parser("bench", help="run a benchmark of benchmarks/ (prints JSON)")
-    bench.add_argument("name", help="env, perception, record or train")
+    bench.add_argument("name", help=f"the benchmark: {', '.join(_benchmark_names()) or '(none: they are in the checkout)'}")
     bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
     bench.set_defaults(func=_bench)
 
