@@ -125,8 +125,7 @@ class PoolCollector:
     Written here rather than taken from TorchRL's ``AsyncBatchedCollector``, which does the
     same with a policy server: its server sees only the frames it acts on, so the replay's
     next-frame features would cost a second CNN pass per frame, and its coordinator threads
-    cost this process 4.7 ms per frame against 3.6 here (147 against 157 frames/s with 2 x 4
-    simulators, measured on this 2-core machine).
+    cost this process more per frame than this loop (README, Scale).
 
     Frames arrive in the order the simulators finish, so a run with workers is not repeatable
     bit for bit (each simulator's episodes are: they are seeded).

@@ -19,9 +19,8 @@ class DQNConfig:
 
     hidden: tuple[int, ...] = (64, 64, 32)
     """Sizes of the control network's three fully connected hidden layers. The paper gives three
-    layers, not their sizes; these keep a gradient step near 5 ms on this 2-core CPU, so the
-    paper's 15,000 iterations fit in 5 minutes (bench_train.py: (128, 64, 32) took 78 s per 3,000
-    iterations against 63 s)."""
+    layers, not their sizes; these keep the paper's 15,000 iterations to a few minutes on a
+    laptop CPU (README, Speed: larger layers cost most in the first one, 19,200 inputs wide)."""
     iterations: int = 15_000
     """Environment steps of training; one gradient step each once learning starts (paper: 15,000)."""
     batch_size: int = 32

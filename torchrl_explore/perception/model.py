@@ -156,8 +156,8 @@ class PerceptionNet(nn.Module):
             nn.Dropout(config.dropout),
             nn.Linear(math.prod(config.feature_shape), len(COMMANDS)),
         )
-        # Channels-last conv weights make PyTorch's CPU conv and max-pool kernels ~4x faster on
-        # these single-channel frames (measured: 4.6 -> 1.0 ms per frame at batch 1, 2 cores).
+        # Channels-last conv weights make PyTorch's CPU conv and max-pool kernels several times
+        # faster on these single-channel frames (README, Speed).
         # ``load_state_dict`` and ``.to(device)`` keep this layout.
         self.to(memory_format=torch.channels_last)
 
