@@ -246,3 +246,30 @@ def test_cuda_env_steps_on_the_gpu():
     a = cpu.reset(TensorDict({"start_pose": pose}, [4]))
     b = gpu.reset(TensorDict({"start_pose": pose.cuda()}, [4], device="cuda"))
     assert np.allclose(a["depth"].numpy(), b["depth"].cpu().numpy(), atol=1e-4)
+
+
+def test_perception_maps_each_frame_once_on_partial_resets():
+    """A robot's restart runs the CNN on its frame only; every step's maps are the CNN's of its frames."""
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_explore.transforms import make_perception_transform
+
+    perception = make_perception_transform()
+    net = perception[-1].model
+    seen = []
+    original = net.features
+    net.features = lambda x: (seen.append(x.shape[0]), original(x))[1]
+    env = TransformedEnv(BatchedCorridorEnv("straight_corridor", num_envs=3), perception)
+    td = env.reset()
+    expected = [3]
+    for step in range(40):  # the third robot turns left once, so it meets the side wall first
+        td["action"] = torch.tensor([1, 1, 0 if step == 0 else 1])
+        out, td = env.step_and_maybe_reset(td)
+        expected.append(3)
+        restarted = int(out["next", "done"].sum())
+        if restarted:
+            expected.append(restarted)
+        assert torch.allclose(out["next", "features"], original(out["next", "depth"]), atol=1e-5)
+        assert torch.allclose(td["features"], original(td["depth"]), atol=1e-5)  # the restarted ones' too
+    assert 0 < min(expected) < 3  # a partial reset happened
+    assert seen == expected

@@ -169,8 +169,23 @@ class PerceptionTransform(Transform):
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        """Maps the reset frames; on a partial reset of a batched env (``"_reset"`` marks the
+        sub-envs that restart) only those. TorchRL keeps the other sub-envs' maps from the input
+        (their rows of the output are zeros), so the CNN never maps a frame twice."""
+        rows = None if tensordict is None else tensordict.get("_reset", None)
         with set_missing_tolerance(self, True):
-            return self._call(tensordict_reset)
+            if rows is None or tensordict_reset.batch_dims == 0 or rows.numel() != tensordict_reset.numel():
+                return self._call(tensordict_reset)
+            rows = rows.reshape(tensordict_reset.batch_size)
+            if bool(rows.all()):
+                return self._call(tensordict_reset)
+            mapped = self._call(tensordict_reset[rows])
+            for key in self.out_keys:
+                value = mapped.get(key)
+                full = value.new_zeros((*tensordict_reset.batch_size, *value.shape[rows.dim():]))
+                full[rows] = value
+                tensordict_reset.set(key, full)
+            return self._drop_inputs(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         if not isinstance(observation_spec, Composite):
