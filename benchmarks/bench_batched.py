@@ -17,6 +17,9 @@ Per world (``--worlds``) and torch thread count (``--threads``):
   frames/s at N poses at a time.
 - ``ratio_at_64``: batched env steps/s at N = 64 over the pybullet env's, without and with the CNN.
 
+Each of these is measured in ``--rounds`` rounds (pybullet, then the batched sizes, each round),
+and the medians are reported, with each round's ratios (``ratio_at_64_per_round``).
+
 Also: ``world_size``: the same at N = 64 in corridors of about 10, 50 and 200 shapes (one
 thread); ``memory``: peak resident memory of a process that runs N = 256 sub-envs with the CNN,
 beside one that only imports (each in a fresh process); ``open3d``: Open3D's
@@ -153,8 +156,8 @@ def _render_rate(world, n: int, reps: int, device: str = "cpu") -> float:
 
 
 def _steps_for(n: int, budget: int) -> int:
-    """Batched steps so that about ``budget`` sub-env steps are timed."""
-    return max(3, budget // n)
+    """Batched steps so that about ``budget`` sub-env steps are timed (at most 300 steps)."""
+    return max(3, min(300, budget // n))
 
 
 def corridor_with_shapes(count: int) -> dict:
@@ -367,12 +370,38 @@ def cuda_rates(worlds, sizes, budget: int, chunk: int) -> dict:
     return out
 
 
+def measure_world(world: str, threads: int, args) -> dict:
+    """``--rounds`` rounds, each the pybullet env then the batched env at every size: the machine's
+    speed drifts, so each ratio is taken within a round, and the medians are reported."""
+    torch.set_num_threads(threads)
+    rounds = []
+    for _ in range(args.rounds):
+        row = {"cnn_alone": cnn_rate(args.cnn_chunk), "pybullet": pybullet_rates(world, args.pybullet_steps, args.cnn_chunk),
+               "batched": {str(n): batched_rates(world, n, _steps_for(n, args.budget), args.cnn_chunk) for n in args.sizes}}
+        if "64" in row["batched"]:
+            b, p = row["batched"]["64"], row["pybullet"]
+            row["ratio_at_64"] = {"env": b["env_steps_per_s"] / p["env_steps_per_s"],
+                                  "env_cnn": b["env_steps_per_s_cnn"] / p["env_steps_per_s_cnn"]}
+        rounds.append(row)
+    return _medians(rounds) | {"rounds": len(rounds), "ratio_at_64_per_round": [
+        {k: round(v, 1) for k, v in r["ratio_at_64"].items()} for r in rounds if "ratio_at_64" in r]}
+
+
+def _medians(rows: list):
+    """The median over rounds of every number in nested dicts of the same shape."""
+    first = rows[0]
+    if isinstance(first, dict):
+        return {k: _medians([r[k] for r in rows]) for k in first}
+    return round(float(np.median(rows)), 2 if abs(float(np.median(rows))) < 10 else 1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--worlds", nargs="+", default=["circular_corridor", "complex_world"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[1, 16, 64, 256])
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
-    parser.add_argument("--budget", type=int, default=2000, help="sub-env steps timed per batched measurement")
+    parser.add_argument("--budget", type=int, default=1500, help="sub-env steps timed per batched measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="measurement rounds (medians reported)")
     parser.add_argument("--pybullet-steps", type=int, default=300)
     parser.add_argument("--cnn-chunk", type=int, default=8, help="frames the CNN maps at once (fastest per frame "
                         "on a small CPU: its activations stay in cache)")
@@ -387,19 +416,7 @@ def main() -> None:
     else:
         report["worlds"] = {}
         for world in args.worlds:
-            per_threads = {}
-            for threads in args.threads:
-                torch.set_num_threads(threads)
-                row = {"cnn_alone": cnn_rate(args.cnn_chunk),
-                       "pybullet": pybullet_rates(world, args.pybullet_steps, args.cnn_chunk), "batched": {}}
-                for n in args.sizes:
-                    row["batched"][str(n)] = batched_rates(world, n, _steps_for(n, args.budget), args.cnn_chunk)
-                if "64" in row["batched"]:
-                    b, p = row["batched"]["64"], row["pybullet"]
-                    row["ratio_at_64"] = {"env": round(b["env_steps_per_s"] / p["env_steps_per_s"], 1),
-                                          "env_cnn": round(b["env_steps_per_s_cnn"] / p["env_steps_per_s_cnn"], 1)}
-                per_threads[str(threads)] = row
-            report["worlds"][world] = per_threads
+            report["worlds"][world] = {str(t): measure_world(world, t, args) for t in args.threads}
         torch.set_num_threads(1)
         if "world_size" not in args.skip:
             report["world_size"] = world_size_scaling(args.budget)
