@@ -273,3 +273,23 @@ def test_perception_maps_each_frame_once_on_partial_resets():
         assert torch.allclose(td["features"], original(td["depth"]), atol=1e-5)  # the restarted ones' too
     assert 0 < min(expected) < 3  # a partial reset happened
     assert seen == expected
+
+
+def test_greedy_episodes_on_the_batched_backend():
+    """``evaluate``'s episodes, all at once: a shipped policy drives, each episode is scored alone."""
+    from torchrl_explore.batched.evaluation import greedy_actions, run_batched_episodes
+    from torchrl_explore.control.evaluation import GreedyPolicy
+    from torchrl_explore.control.run_folder import load_policy
+    from torchrl_explore.control.shipped import policy_path
+
+    perception, actor, _ = load_policy(policy_path("circular_corridor"))
+    policy = GreedyPolicy(perception, actor)
+    frames = BatchedCorridorEnv("circular_corridor", num_envs=4, start="route").reset()["depth"]
+    assert greedy_actions(policy, frames).tolist() == [policy(f.numpy()) for f in frames]  # one by one alike
+    episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=60, seed=1)
+    assert len(episodes) == 3
+    for e in episodes:
+        assert e.cause in CAUSES[1:] and 1 <= e.steps <= 60 and len(e.trajectory) == e.steps + 1
+        assert e.score == (e.steps if e.cause == "time_limit" else e.steps - 1 - 50)  # the paper's reward
+        assert e.loop and e.route_fraction == pytest.approx(e.progress / 16.4, rel=0.05)
+    assert any(e.cause == "time_limit" for e in episodes)  # the shipped policy drives 60 steps at least once

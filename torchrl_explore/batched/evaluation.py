@@ -1,0 +1,78 @@
+"""Greedy test episodes on the batched backend: all episodes at once, one robot each.
+
+The same episodes as ``control.evaluation.run_test_episodes`` on the pybullet env (same
+:class:`~torchrl_explore.control.evaluation.Episode` records, same causes, progress and laps),
+but every episode drives in its own sub-env of one :class:`BatchedCorridorEnv`, and the policy
+maps all their frames in one batch per step. The starts come from the batched env's seeded
+generator, so they are not the pybullet env's starts for the same seed.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..control.evaluation import Episode, GreedyPolicy
+from .env import CAUSES, BatchedCorridorEnv
+
+
+@torch.no_grad()
+def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor) -> torch.Tensor:
+    """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor."""
+    td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return policy.actor(TensorDict({policy.key: td[policy.key]}, td.batch_size))["action"]
+
+
+def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
+                         start: str = "jitter", device: str = "cpu", **overrides) -> list[Episode]:
+    """``episodes`` greedy episodes of up to ``max_steps`` steps, run side by side.
+
+    Args:
+        policy: a :class:`GreedyPolicy` (perception and Q-value actor of a policy file).
+        world: what :class:`BatchedCorridorEnv` takes (one world gives every episode it).
+        episodes: how many episodes (sub-envs).
+        max_steps: the time limit; an episode that reaches it survived (``time_limit``).
+        seed: seeds the starts (and the worlds drawn, for a list or "random").
+        start: the env's start mode ("jitter" by default, as ``evaluate``).
+        device: where the env and the policy's inputs live.
+        overrides: further :class:`~torchrl_explore.envs.EnvConfig` fields.
+    """
+    if episodes < 1 or max_steps < 1:
+        raise ValueError(f"need at least 1 episode of at least 1 step, got episodes={episodes}, max_steps={max_steps}")
+    env = BatchedCorridorEnv(world, num_envs=episodes, device=device, seed=seed, start=start,
+                             max_episode_steps=max_steps, **overrides)
+    td = env.reset()
+    running = torch.ones(episodes, dtype=torch.bool, device=env.device)
+    score = torch.zeros(episodes, device=env.device)
+    steps = torch.zeros(episodes, dtype=torch.long, device=env.device)
+    end = td["info"].clone()
+    paths = [td["info", "pose"][:, :2].cpu()]
+    for _ in range(max_steps):
+        td["action"] = greedy_actions(policy, td["depth"])
+        out = env.step(td)["next"]
+        score += torch.where(running, out["reward"][:, 0], 0.0)
+        steps += running.long()
+        paths.append(torch.where(running[:, None], out["info", "pose"][:, :2], paths[-1].to(env.device)).cpu())
+        finished = running & out["done"][:, 0]
+        end = TensorDict({k: torch.where(finished.reshape(-1, *[1] * (v.dim() - 1)), v, end[k])
+                          for k, v in out["info"].items()}, [episodes])
+        running &= ~out["done"][:, 0]
+        if not bool(running.any()):
+            break
+        td = out
+    end = TensorDict({k: torch.where(running.reshape(-1, *[1] * (v.dim() - 1)), out["info", k], v)
+                      for k, v in end.items()}, [episodes])  # still driving at max_steps: survived
+    path = torch.stack(paths, 1)  # (episodes, steps + 1, 2)
+    results = []
+    for i in range(episodes):
+        world_index = int(end["world"][i])
+        cause = CAUSES[int(end["cause"][i])] or "time_limit"
+        progress = float(end["progress"][i])
+        length = float(env.packed.route_length[world_index])
+        results.append(Episode(float(score[i]), int(steps[i]), cause, float(end["distance"][i]), int(end["laps"][i]),
+                               route_fraction=progress / length, progress=progress,
+                               loop=bool(env.packed.loop[world_index]),
+                               trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()]))
+    return results
