@@ -272,7 +272,10 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
     if scale.ray is None:
         if not scale.exact_resume:  # the batched backend: a resumed run starts new episodes
             env.set_seed(seed)
-        return Collector(env, policy, auto_register_policy_transforms=False, **common)
+        # The trainer copies what it keeps of each batch into the replay buffer, so the collector
+        # may hand out the same tensordict every time, and no trajectory ids (the loss reads none).
+        return Collector(env, policy, auto_register_policy_transforms=False, return_same_td=True,
+                         track_traj_ids=False, trust_policy=True, **common)
     ray_init = ({"num_cpus": scale.workers + 1, "include_dashboard": False, "log_to_driver": False}
                 if scale.ray == "local" else {"address": scale.ray, "log_to_driver": False})
     collector = Collector(
