@@ -301,12 +301,20 @@ def _round(layouts: list[tuple], common: list[str]) -> dict:
 def _summary(i: int, layouts: list[tuple], rounds: list[dict]) -> dict:
     """Layout ``i`` over the rounds: its first round's record, each round's rate, and for a layout
     with a single-worker base its speedup over the mean of the two base measurements around it,
-    beside the parallel ceiling measured right before it; medians and ranges over the rounds."""
+    beside the parallel ceiling measured right before it; medians and ranges over the rounds.
+    Rounds where it or a base around it failed are left out and their errors listed (``errors``)."""
+    def ok(record: dict) -> bool:
+        return "env_steps_per_s" in record
+
+    # a round whose measurement (or a baseline around it) failed is left out, its error kept
+    errors = [r for rnd in rounds for r in [rnd["records"][i], *rnd["records"][i].get("runs", []),
+                                            *rnd["baselines"].get(i, [])] if not ok(r)]
+    rounds = [rnd for rnd in rounds if ok(rnd["records"][i]) and all(map(ok, rnd["baselines"].get(i, [])))]
+    if not rounds:
+        return errors[0]
     records = [r["records"][i] for r in rounds]
-    every = [run for r in records for run in r.get("runs", [r])]
-    if any("env_steps_per_s" not in r for r in every):
-        return next(r for r in every if "env_steps_per_s" not in r)  # the error
-    summary = {**{k: v for k, v in records[0].items() if k != "runs"}}
+    every = [run for r in records for run in r.get("runs", [r]) if ok(run)]
+    summary = {**{k: v for k, v in records[0].items() if k != "runs"}, **({"errors": errors} if errors else {})}
     if "runs" in records[0]:  # a single worker: all its measurements, each round's in turn
         summary["env_steps_per_s"] = [run["env_steps_per_s"] for run in every]
         summary["updates_per_s"] = [run["updates_per_s"] for run in every]
@@ -319,8 +327,6 @@ def _summary(i: int, layouts: list[tuple], rounds: list[dict]) -> dict:
     summary["updates_per_s_median"] = statistics.median(summary["updates_per_s"])
     if all(i in r["baselines"] for r in rounds):
         bases = [r["baselines"][i] for r in rounds]
-        if any("env_steps_per_s" not in b for pair in bases for b in pair):
-            return next(b for pair in bases for b in pair if "env_steps_per_s" not in b)
         base_env = [statistics.mean(b["env_steps_per_s"] for b in pair) for pair in bases]
         base_updates = [statistics.mean(b["updates_per_s"] for b in pair) for pair in bases]
         summary["baseline_env_steps_per_s"] = [round(x, 1) for x in base_env]
