@@ -35,3 +35,20 @@ def train(config, world, out, **kwargs):
     from torchrl_explore.control.recipe import run_recipe
 
     return run_recipe(config, world, out, **kwargs)
+
+
+def assert_same_run(run, reference) -> None:
+    """``run`` logged the same metrics (wall-clock times aside) and ended with the same control
+    weights, bit for bit, as ``reference``."""
+    import torch
+
+    from torchrl_explore.control import run_folder
+
+    a, b = run_folder.read_metrics(reference), run_folder.read_metrics(run)
+    assert a.keys() == b.keys()
+    for key in a:
+        if not key.startswith("time/"):  # wall-clock seconds differ between any two runs
+            assert a[key] == b[key], key
+    pa = torch.load(reference / "policy.pt", weights_only=True)["control"]
+    pb = torch.load(run / "policy.pt", weights_only=True)["control"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import train
+from conftest import assert_same_run, train
 
 from torchrl_explore import fileio
-from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
@@ -62,17 +61,6 @@ def _killed_run(run: Path, perception: str, config: dict, kill_at: int) -> None:
     assert result.returncode == -9, f"not killed at crash point {kill_at}: {result.stderr[-1500:]}"
 
 
-def _same_as(run: Path, reference: Path) -> None:
-    a, b = run_folder.read_metrics(reference), run_folder.read_metrics(run)
-    assert a.keys() == b.keys()
-    for key in a:
-        if not key.startswith("time/"):  # wall-clock seconds differ between any two runs
-            assert a[key] == b[key], key
-    pa = torch.load(reference / "policy.pt", weights_only=True)["control"]
-    pb = torch.load(run / "policy.pt", weights_only=True)["control"]
-    assert all(torch.equal(pa[k], pb[k]) for k in pa)
-
-
 def _nothing_left_behind(run: Path) -> None:
     """Only the last two checkpoints, only the deltas they name, no temporary files."""
     checkpoints = sorted(p.name for p in (run / "checkpoints").glob("it_*"))
@@ -90,7 +78,7 @@ def _kill_resume_compare(tmp_path, perception, reference, config, kill_at):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         train(None, None, run, resume=True)
-    _same_as(run, reference)
+    assert_same_run(run, reference)
     _nothing_left_behind(run)
 
 
@@ -122,7 +110,7 @@ def test_an_orphan_delta_does_not_break_a_second_resume(tmp_path, perception, re
     assert "delta_0000030_0000035.pt" in {p.name for p in (run / "replay").iterdir()}  # the orphan
     train(None, None, run, resume=True, iterations=40)
     assert train(None, None, run, resume=True).iterations == 40
-    _same_as(run, reference)
+    assert_same_run(run, reference)
     _nothing_left_behind(run)
 
 
@@ -136,7 +124,7 @@ def test_an_unreadable_latest_checkpoint_falls_back_to_the_previous_one(tmp_path
     (run / "checkpoints" / latest / "state.pt").write_bytes(b"")
     with pytest.warns(UserWarning, match=r"resuming from it_000020: .*it_000030/state.pt cannot be read"):
         train(None, None, run, resume=True)
-    _same_as(run, reference)
+    assert_same_run(run, reference)
     _nothing_left_behind(run)
 
 

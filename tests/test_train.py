@@ -8,7 +8,7 @@ import os
 import signal
 
 import pytest
-from conftest import train
+from conftest import assert_same_run, train
 import torch
 
 from torchrl_explore.cli import main as cli_main
@@ -100,17 +100,11 @@ def test_killed_run_resumes_to_the_same_metrics(tmp_path, perception):
     assert max(run_folder.read_metrics(killed)["train/loss"][0]) == 20  # metrics are written at each checkpoint
 
     train(None, None, killed, resume=True)
-    a, b = run_folder.read_metrics(whole), run_folder.read_metrics(killed)
-    assert a.keys() == b.keys()
-    for key in a:
-        if not key.startswith("time/"):  # wall-clock seconds differ between any two runs
-            assert a[key] == b[key], key
-    pa = torch.load(whole / "policy.pt", weights_only=True)["control"]
-    pb = torch.load(killed / "policy.pt", weights_only=True)["control"]
-    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+    assert_same_run(killed, whole)
+    losses = run_folder.read_metrics(killed)["train/loss"]
     # resuming a finished run trains no further
     assert train(None, None, killed, resume=True).iterations == 40
-    assert run_folder.read_metrics(killed)["train/loss"] == b["train/loss"]
+    assert run_folder.read_metrics(killed)["train/loss"] == losses
 
 
 def test_prioritized_replay_runs_through_the_same_loop(tmp_path, perception):
