@@ -22,13 +22,12 @@ def _buffer(capacity=50):
 
 
 def test_deltas_rebuild_the_ring_buffer_exactly(tmp_path):
-    live, deltas, since, record = _buffer(), ReplayDeltas(tmp_path), 0, None
+    live, deltas, record = _buffer(), ReplayDeltas(tmp_path), None
     for i in range(137):
         _write(live, i)
         if (i + 1) % 20 == 0:
-            record = deltas.save(live, since)
-            since = live.write_count
-            deltas.prune(record["deltas"])
+            record = deltas.save(live, record)  # each delta from the previous checkpoint's record
+            deltas.prune(set(record["deltas"]))
     # the newest checkpoint is at 120 writes; only the deltas covering writes 70..119 are kept
     assert record["deltas"] == ["delta_0000060_0000080.pt", "delta_0000080_0000100.pt", "delta_0000100_0000120.pt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == record["deltas"]
@@ -46,11 +45,34 @@ def test_deltas_rebuild_the_ring_buffer_exactly(tmp_path):
     assert torch.equal(a["next", "y"], rebuilt.sample()["next", "y"])
 
 
+def test_an_orphan_delta_in_the_folder_is_not_counted(tmp_path):
+    """A delta written by a run killed before its checkpoint was named lies in the folder; the
+    next checkpoint's record is built from the previous record, so the orphan is not in it."""
+    buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
+    for i in range(40):
+        _write(buffer, i)
+    first = deltas.save(buffer, None)  # writes 0..40
+    for i in range(40, 45):
+        _write(buffer, i)
+    deltas.save(buffer, first)  # writes 40..45: then killed before latest named it
+    resumed = _buffer()
+    deltas.load(resumed, first)
+    for i in range(40, 50):  # the resumed run goes on to another total
+        _write(resumed, i)
+    record = deltas.save(resumed, first)
+    assert record["deltas"] == ["delta_0000000_0000040.pt", "delta_0000040_0000050.pt"]
+    deltas.prune(set(record["deltas"]))
+    assert sorted(p.name for p in tmp_path.iterdir()) == record["deltas"]
+    rebuilt = _buffer()
+    deltas.load(rebuilt, record)
+    assert len(rebuilt) == 50 and torch.equal(rebuilt.storage[torch.arange(50)]["x"], resumed.storage[torch.arange(50)]["x"])
+
+
 def test_missing_delta_is_a_clear_error(tmp_path):
     buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
     for i in range(30):
         _write(buffer, i)
-    record = deltas.save(buffer, 0)
+    record = deltas.save(buffer, None)
     (tmp_path / record["deltas"][0]).unlink()
     with pytest.raises(FileNotFoundError, match="cannot resume"):
         deltas.load(_buffer(), record)
