@@ -134,13 +134,14 @@ SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
-    drives its world's first 60 steps without a crash (its full evaluation: README, Results)."""
+    drives its world's first 60 steps in the pybullet env without a crash (its full evaluation:
+    README, Results) — also those trained only on the batched backend (``batched/<world>-batched.pt``)."""
     from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
     from torchrl_explore.envs import CorridorEnv
 
     assert path.stat().st_size <= 20e6
     perception, actor, meta = run_folder.load_policy(path)
-    world = policy_group(path)
+    world = policy_group(path).removesuffix("-batched")
     assert meta["world"] == world
     env = CorridorEnv(world, start="fixed", max_episode_steps=60)
     episode = run_episode(env, GreedyPolicy(perception, actor), max_steps=60, seed=0)
@@ -152,9 +153,11 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
 
 
 def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path, capsys):
-    assert len(SHIPPED) == 10 and shipped_policy_names()[:4] == ["circular_corridor", "circular_corridor-s1",
-                                                                 "circular_corridor-s2", "complex_world"]
+    assert len(SHIPPED) == 11 and shipped_policy_names()[:5] == [
+        "circular_corridor", "circular_corridor-batched", "circular_corridor-s1", "circular_corridor-s2", "complex_world"]
     assert policy_path("complex_world-s2") == SHIPPED_POLICIES / "seeds" / "complex_world-s2.pt"
+    assert policy_path("circular_corridor") == SHIPPED_POLICIES / "circular_corridor.pt"
+    assert policy_path("circular_corridor-batched") == SHIPPED_POLICIES / "batched" / "circular_corridor-batched.pt"
     assert policy_path(SHIPPED[0]) == SHIPPED[0]
     out = tmp_path / "eval.json"
     assert cli_main(["evaluate", "--policy", "straight_corridor", "--episodes", "1", "--max-steps", "3",

@@ -2,7 +2,9 @@
 
 They live in the package (``torchrl_explore/data/policies/``), not beside the checkout, so that an
 installed wheel has them too: ``evaluate --policy circular_corridor`` works wherever the package is
-installed. Seed 0 of each world is ``<world>.pt``, the other seeds ``seeds/<world>-s<N>.pt``.
+installed. Seed 0 of each world is ``<world>.pt``, the other seeds ``seeds/<world>-s<N>.pt``;
+policies trained only on the batched backend are ``batched/<world>-batched.pt`` (named apart, so
+that ``<world>`` stays the pybullet-trained one).
 """
 
 from __future__ import annotations
