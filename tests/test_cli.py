@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchrl_explore.cli import main
 
@@ -85,3 +86,15 @@ def test_evaluate_without_episodes_or_steps_is_one_clear_error(capsys, option):
     err = capsys.readouterr().err
     assert err.startswith("torchrl-explore: error: evaluate needs at least 1 episode of at least 1 step")
     assert err.count("\n") == 1
+
+class _Opaque:
+    """Not a type that weights-only loading allows."""
+
+
+def test_a_policy_file_holding_a_pickle_is_refused_without_torchs_weights_only_hint(tmp_path, capsys):
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"format": "torchrl_explore.policy", "obj": _Opaque()}, pickled)
+    assert main(["evaluate", "--policy", str(pickled), "--world", "straight_corridor"]) == 2
+    err = capsys.readouterr().err
+    assert "pickled.pt is not a readable policy file: it holds a pickled test_cli._Opaque" in err
+    assert "weights_only" not in err and err.count("\n") == 1

@@ -20,11 +20,14 @@ import torch
 
 from .. import __version__
 from ..fileio import atomic_path, write_text
-from ..perception.checkpoint import SHIPPED_PERCEPTION, checkpoint_payload, model_from_checkpoint, read_checkpoint
+from ..perception.checkpoint import (
+    SHIPPED_PERCEPTION, checkpoint_payload, load_failure_reason, model_from_checkpoint, read_checkpoint,
+)
 from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
 from .config import DQNConfig
 from .network import ControlNet, control_net, finetuned_perception, make_actor
+from .shipped import policy_path
 
 POLICY_FORMAT = "torchrl_explore.policy"
 POLICY_VERSION = 1
@@ -164,18 +167,20 @@ def _policy_from_payload(payload: dict, path: Path):
 
 
 def read_policy_payload(path: str | os.PathLike) -> dict:
-    """The raw dict of a policy file (metadata such as ``world`` without building the networks).
+    """The raw dict of a policy file (metadata such as ``world`` without building the networks);
+    ``path`` may also name a shipped policy (:func:`~.shipped.policy_path`).
 
     Raises:
-        RunFolderError: the file is missing, unreadable or not a policy.
+        FileNotFoundError: neither a file nor the name of a shipped policy.
+        RunFolderError: the file is unreadable or not a policy.
     """
-    path = Path(path)
+    path = policy_path(path)
     if not path.is_file():
         raise RunFolderError(f"policy file {path} does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise RunFolderError(f"{path} is not a readable policy file: {str(e).splitlines()[0][:200]}") from e
+        raise RunFolderError(f"{path} is not a readable policy file: {load_failure_reason(e)}") from e
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise RunFolderError(f"{path} is not a torchrl_explore policy (no format={POLICY_FORMAT!r})")
     return payload
