@@ -177,6 +177,8 @@ def corridor_with_shapes(count: int) -> dict:
         dx, dy = _direction(centre, s)
         off = side * (width / 2 - 0.12)  # against the wall, leaving 1.5 m to drive through
         cx, cy = x - dy * off, y + dx * off
+        if math.dist((cx, cy), (1.0, 0.0)) < 0.6:  # keep the start pose clear
+            continue
         if i % 3:
             pillars.append({"type": "cylinder", "center": [cx, cy], "radius": 0.07, "height": 0.6})
         else:
@@ -373,16 +375,26 @@ def cuda_rates(worlds, sizes, budget: int, chunk: int) -> dict:
 def measure_world(world: str, threads: int, args) -> dict:
     """``--rounds`` rounds, each the pybullet env then the batched env at every size: the machine's
     speed drifts, so each ratio is taken within a round, and the medians are reported."""
+    from tqdm import tqdm
+
     torch.set_num_threads(threads)
     rounds = []
+    bar = tqdm(total=args.rounds * (2 + len(args.sizes)), desc=f"{world}, {threads} thread(s)", unit="part", file=sys.stderr)
     for _ in range(args.rounds):
-        row = {"cnn_alone": cnn_rate(args.cnn_chunk), "pybullet": pybullet_rates(world, args.pybullet_steps, args.cnn_chunk),
-               "batched": {str(n): batched_rates(world, n, _steps_for(n, args.budget), args.cnn_chunk) for n in args.sizes}}
+        row = {"cnn_alone": cnn_rate(args.cnn_chunk)}
+        bar.update()
+        row["pybullet"] = pybullet_rates(world, args.pybullet_steps, args.cnn_chunk)
+        bar.update()
+        row["batched"] = {}
+        for n in args.sizes:
+            row["batched"][str(n)] = batched_rates(world, n, _steps_for(n, args.budget), args.cnn_chunk)
+            bar.update()
         if "64" in row["batched"]:
             b, p = row["batched"]["64"], row["pybullet"]
             row["ratio_at_64"] = {"env": b["env_steps_per_s"] / p["env_steps_per_s"],
                                   "env_cnn": b["env_steps_per_s_cnn"] / p["env_steps_per_s_cnn"]}
         rounds.append(row)
+    bar.close()
     return _medians(rounds) | {"rounds": len(rounds), "ratio_at_64_per_round": [
         {k: round(v, 1) for k, v in r["ratio_at_64"].items()} for r in rounds if "ratio_at_64" in r]}
 
@@ -406,17 +418,18 @@ def main() -> None:
     parser.add_argument("--cnn-chunk", type=int, default=8, help="frames the CNN maps at once (fastest per frame "
                         "on a small CPU: its activations stay in cache)")
     parser.add_argument("--device", default="cpu", help="cpu, or cuda: the CUDA section at --sizes")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["world_size", "memory", "open3d"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["worlds", "world_size", "memory", "open3d"])
     args = parser.parse_args()
 
     report = {"benchmark": "batched", "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "torch": torch.__version__, "load_average_start": [round(x, 2) for x in os.getloadavg()]}
     if args.device == "cuda":
         report["cuda"] = cuda_rates(args.worlds, args.sizes, args.budget * 20, args.cnn_chunk)
-    else:
+    elif "worlds" not in args.skip:
         report["worlds"] = {}
         for world in args.worlds:
             report["worlds"][world] = {str(t): measure_world(world, t, args) for t in args.threads}
+    if args.device != "cuda":
         torch.set_num_threads(1)
         if "world_size" not in args.skip:
             report["world_size"] = world_size_scaling(args.budget)
@@ -426,6 +439,10 @@ def main() -> None:
             report["open3d"] = open3d_comparison(args.worlds[-1], 64, 5)
     report["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(report, indent=2))
+    ratios = [(w, t, row["ratio_at_64"]) for w, rows in report.get("worlds", {}).items() for t, row in rows.items()
+              if "ratio_at_64" in row]
+    print("bench_batched: " + "; ".join(f"{w} {t} thread(s): {r['env']}x env, {r['env_cnn']}x with the CNN at N=64"
+                                        for w, t, r in ratios), file=sys.stderr)
 
 
 if __name__ == "__main__":

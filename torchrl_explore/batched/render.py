@@ -278,9 +278,10 @@ def _visible(key, height, hides, levels: list[float], eye_height: float, max_ran
     the column from the floor up) and is at least as tall as the camera and as itself; one beyond
     ``max_range`` reads as the clamp anyway. So among the shapes that hide and are at least as
     tall as the camera, only the nearest of those at least as tall as each height level can
-    show: one slot per level. Every other shape (lower than the camera, or a solid seen at its
-    silhouette) gets a slot of its own where no such nearer one hides it; ``low`` marks the
-    slots that may hold a shape lower than the camera (their tops can show).
+    show: one slot per level. The other shapes (lower than the camera, or solids seen at their
+    silhouette) that no such nearer one hides get slots too, as many as the column with the most
+    of them needs; ``low`` marks the slots that may hold a shape lower than the camera (their
+    tops can show).
 
     ``key`` and ``hides`` are per column and shape (N, W, S), ``height`` per shape (N, 1, S).
 
@@ -304,10 +305,14 @@ def _visible(key, height, hides, levels: list[float], eye_height: float, max_ran
             best = torch.cat(bests[::-1] + [torch.full_like(bests[0], math.inf)], -1)  # by level, ascending
             where = torch.searchsorted(torch.tensor(tall_levels, device=key.device), height.clamp(min=eye_height))
             others &= key < best.gather(-1, where.expand_as(key))
-        for s in torch.nonzero(others.flatten(0, 1).any(0))[:, 0].tolist():
-            shown.append(others[..., s:s + 1])
-            indices.append(torch.full_like(indices[0] if indices else key[..., :1].long(), s))
-            low.append(bool((others[..., s] & (height[..., s] < eye_height)).any()))
+        count = int(others.sum(-1).max())  # slots enough for the column that needs the most
+        if count:
+            near, index = torch.where(others, key, math.inf).topk(count, dim=-1, largest=False)
+            seen = torch.isfinite(near)
+            lower = seen & (height.expand_as(key).gather(-1, index) < eye_height)
+            shown.append(seen)
+            indices.append(index)
+            low += lower.flatten(0, 1).any(0).tolist()
     if not indices:
         empty = key[..., :0]
         return empty.bool(), empty.long(), torch.zeros(0, dtype=torch.bool)
