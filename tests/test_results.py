@@ -153,8 +153,9 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
 
 
 def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path, capsys):
-    assert len(SHIPPED) == 11 and shipped_policy_names()[:5] == [
-        "circular_corridor", "circular_corridor-batched", "circular_corridor-s1", "circular_corridor-s2", "complex_world"]
+    assert len(SHIPPED) == 12 and shipped_policy_names()[:6] == [
+        "circular_corridor", "circular_corridor-batched", "circular_corridor-s1", "circular_corridor-s2", "complex_world",
+        "complex_world-batched"]
     assert policy_path("complex_world-s2") == SHIPPED_POLICIES / "seeds" / "complex_world-s2.pt"
     assert policy_path("circular_corridor") == SHIPPED_POLICIES / "circular_corridor.pt"
     assert policy_path("circular_corridor-batched") == SHIPPED_POLICIES / "batched" / "circular_corridor-batched.pt"
