@@ -293,3 +293,20 @@ def test_greedy_episodes_on_the_batched_backend():
         assert e.score == (e.steps if e.cause == "time_limit" else e.steps - 1 - 50)  # the paper's reward
         assert e.loop and e.route_fraction == pytest.approx(e.progress / 16.4, rel=0.05)
     assert any(e.cause == "time_limit" for e in episodes)  # the shipped policy drives 60 steps at least once
+
+
+def test_bench_batched_smoke():
+    """bench_batched.py runs and reports both backends and their ratio (tiny sizes)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_batched.py"
+    done = subprocess.run([sys.executable, str(bench), "--worlds", "straight_corridor", "--sizes", "1", "64",
+                           "--threads", "1", "--budget", "64", "--pybullet-steps", "4", "--rounds", "1",
+                           "--skip", "world_size", "memory", "open3d"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    row = json.loads(done.stdout)["worlds"]["straight_corridor"]["1"]
+    assert row["pybullet"]["env_steps_per_s"] > 0 and row["batched"]["64"]["render_fps"] > 0
+    assert row["ratio_at_64"]["env"] > 1 and "thread(s)" in done.stderr.splitlines()[-1]

@@ -11,9 +11,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..envs.corridor_env import RANDOM_WORLDS, EnvConfig, world_specs
+from ..envs.corridor_env import EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
-from ..worlds import World
+from ..worlds import RANDOM_WORLDS, World, world_specs
 from ..worlds.generate import random_world
 from . import motion, progress
 from .pack import pack_worlds
