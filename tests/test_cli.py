@@ -98,3 +98,16 @@ def test_a_policy_file_holding_a_pickle_is_refused_without_torchs_weights_only_h
     err = capsys.readouterr().err
     assert "pickled.pt is not a readable policy file: it holds a pickled test_cli._Opaque" in err
     assert "weights_only" not in err and err.count("\n") == 1
+
+
+def test_evaluate_on_the_batched_backend(tmp_path, capsys):
+    report_path = tmp_path / "eval.json"
+    assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--episodes", "3",
+                 "--max-steps", "20", "--json", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    assert report["backend"] == "batched" and report["world"] == "circular_corridor" and report["loop"]
+    assert len(report["episodes"]) == 3 and all(1 <= e["steps"] <= 20 for e in report["episodes"])
+    assert all(e["cause"] == "time_limit" for e in report["episodes"])  # the shipped policy drives 20 steps
+    capsys.readouterr()
+    assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--depth-noise", "kinect"]) == 2
+    assert "--depth-noise is applied by the pybullet evaluation only" in capsys.readouterr().err

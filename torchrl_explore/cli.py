@@ -58,7 +58,8 @@ def _evaluate(args) -> None:
 
     torch.set_num_threads(args.threads)
     reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start,
-                            plot_dir=args.plot, depth_noise=None if args.depth_noise == "none" else args.depth_noise)
+                            plot_dir=args.plot, depth_noise=None if args.depth_noise == "none" else args.depth_noise,
+                            backend=args.backend)
     for report in reports:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
@@ -195,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--depth-noise", choices=("none", "kinect"), default="none",
                     help="corrupt every frame the policy sees: 'kinect' is the axial noise and missing "
                          "pixels of perception training, seeded per episode (default: exact frames)")
+    ev.add_argument("--backend", choices=("pybullet", "batched"), default="pybullet",
+                    help="simulator of the episodes: pybullet (the reference, default) or batched (all episodes "
+                         "at once in torch; its own seeded starts)")
     ev.add_argument("--json", help="write the per-episode report(s) here")
     ev.add_argument("--markdown", help="write the results table here")
     ev.add_argument("--plot", metavar="DIR", help="draw each policy's episodes over each world's map into DIR")

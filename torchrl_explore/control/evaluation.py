@@ -16,6 +16,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..envs import CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
+from ..worlds import RANDOM_WORLDS, load_world
 
 
 class GreedyPolicy:
@@ -186,7 +187,7 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
                     start: str = "jitter", progress: bool = True, trajectories: bool = False,
-                    depth_noise: str | None = None) -> dict:
+                    depth_noise: str | None = None, run_episodes=None) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
@@ -194,6 +195,8 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
     of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
     missing pixels of perception training on every frame the policy sees), or None.
+    ``run_episodes(policy, world, episodes, max_steps, seed, start)``: another simulator's
+    episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the pybullet env's.
     """
     if depth_noise is not None and depth_noise not in DEPTH_NOISE:
         raise ValueError(f"depth_noise must be one of {sorted(DEPTH_NOISE)} or None, got {depth_noise!r}")
@@ -203,17 +206,24 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)
-    env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
     policy = GreedyPolicy(perception, actor)
-    try:
-        results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress,
-                                    depth_noise=DEPTH_NOISE.get(depth_noise))
-    finally:
-        env.close()
+    if run_episodes is not None:
+        if depth_noise is not None:
+            raise ValueError("--depth-noise is applied by the pybullet evaluation only")
+        results = run_episodes(policy, world, episodes, max_steps, seed, start)
+        name = world if isinstance(world, str) and world == RANDOM_WORLDS else load_world(world).name
+    else:
+        env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
+        try:
+            results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress,
+                                        depth_noise=DEPTH_NOISE.get(depth_noise))
+        finally:
+            env.close()
+        name = env.world.name
     n = len(results)
     report = {
-        "world": env.world.name,
-        "loop": env.world.loop,
+        "world": name,
+        "loop": results[0].loop,
         "policy": str(policy_path),
         "trained_on": meta["world"],
         "start": start,

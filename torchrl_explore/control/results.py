@@ -15,6 +15,7 @@ import re
 from collections import Counter
 from pathlib import Path
 
+from ..batched.evaluation import run_batched_episodes
 from ..worlds import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
 from .evaluation import CIRCLING, GOAL, Episode, evaluate_policy, outcome
@@ -42,20 +43,27 @@ def own_world(policy: str | os.PathLike) -> str:
 
 def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
                   seed: int = 0, start: str = "jitter", progress: bool = True,
-                  plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None) -> list[dict]:
+                  plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None,
+                  backend: str = "pybullet") -> list[dict]:
     """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
 
     ``policies`` are policy files or names of shipped policies (:func:`~.shipped.policy_path`).
     With ``plot_dir``, each (policy, world) also gets ``<policy>-<world>.png``: the episodes'
     trajectories over the map (not for "random", whose map changes every episode).
-    ``depth_noise`` ("kinect" or None) corrupts every frame the policies see.
+    ``depth_noise`` ("kinect" or None) corrupts every frame the policies see. ``backend``:
+    "pybullet" (the reference) or "batched" (all episodes of a policy and world at once on the
+    batched backend; its starts are its own generator's, not the pybullet env's for the seed).
     """
+    if backend not in ("pybullet", "batched"):
+        raise ValueError(f"backend must be pybullet or batched, got {backend!r}")
+    run_episodes = run_batched_episodes if backend == "batched" else None
     reports = []
     for policy in map(policy_path, policies):
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
             report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,
-                                     depth_noise=depth_noise)
+                                     depth_noise=depth_noise, run_episodes=run_episodes)
+            report["backend"] = backend
             report["group"] = policy_group(policy)
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
                 report["world"] = RANDOM_WORLDS
