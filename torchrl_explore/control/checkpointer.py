@@ -61,7 +61,7 @@ class Checkpointer:
     def save(self, state: TrainState) -> Path:
         """Write a checkpoint of everything at ``state.iteration``; returns its folder."""
         folder = self.root / f"it_{state.iteration:06d}"
-        previous = self._latest_name()
+        previous = self.latest_name()
         replay = self.deltas.save(self.buffer, self._replay_records.get(previous))
         if folder.exists():  # left by a run killed before naming it
             shutil.rmtree(folder)
@@ -127,7 +127,7 @@ class Checkpointer:
         self._torch_rng = payload["torch_rng"]
         state = TrainState.from_dict(payload["state"])
         run_folder.truncate_metrics(self.out, state.iteration)  # rows a killed run logged past it
-        if self._latest_name() != name:
+        if self.latest_name() != name:
             write_text(self.root / "latest", name)
         self._prune(keep=[name] + self._older_than(name)[:1])
         return state
@@ -149,7 +149,7 @@ class Checkpointer:
     def _newest_readable(self) -> tuple[str, dict]:
         """``latest``'s checkpoint, or where it is unreadable the newest older one whose replay
         files are all there."""
-        latest = self._latest_name()
+        latest = self.latest_name()
         candidates = ([latest] if latest else []) + self._older_than(latest)
         if not candidates:
             raise CheckpointError(f"{self.out} has no checkpoint to resume from")
@@ -157,7 +157,7 @@ class Checkpointer:
         for name in candidates:
             path = self.root / name / "state.pt"
             try:
-                payload = torch.load(path, map_location="cpu", weights_only=True)
+                payload = _load(path)
             except Exception as e:  # noqa: BLE001 - any unreadable file: try the previous one
                 problems.append(f"{path} cannot be read: {str(e).splitlines()[0][:200] if str(e) else type(e).__name__}")
                 continue
@@ -170,7 +170,8 @@ class Checkpointer:
             return name, payload
         raise CheckpointError("; ".join(problems))
 
-    def _latest_name(self) -> str | None:
+    def latest_name(self) -> str | None:
+        """The checkpoint ``latest`` names, if that folder exists."""
         path = self.root / "latest"
         try:
             name = path.read_text().strip()
@@ -186,7 +187,7 @@ class Checkpointer:
     @staticmethod
     def _read(path: Path) -> dict | None:
         try:
-            return torch.load(path, map_location="cpu", weights_only=True)
+            return _load(path)
         except Exception:  # noqa: BLE001 - an unreadable checkpoint needs no deltas
             return None
 
@@ -195,6 +196,10 @@ def load_tests(out: str | Path) -> list[dict]:
     """The test episodes (with trajectories) kept in the run's newest checkpoint."""
     payload = Checkpointer(out, parts={}, buffer=None).latest()
     return payload["state"]["tests"] if payload is not None else []
+
+
+def _load(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)
 
 
 def _numpy_rng_state() -> dict:

@@ -117,8 +117,9 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
             if on_iteration is not None:
                 on_iteration(it)
     except WorkerError as e:
-        raise WorkerError(f"{e}; stopped at iteration {state.iteration}, {_last_checkpoint(run.out)}: "
-                          f"resume with --resume {run.out}") from e
+        latest = checkpointer.latest_name()
+        intact = f"its last checkpoint ({latest}) is intact" if latest else "no checkpoint yet"
+        raise WorkerError(f"{e}; stopped at iteration {state.iteration}, {intact}: resume with --resume {run.out}") from e
     finally:
         bar.close()
         collector.shutdown()
@@ -130,11 +131,6 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
     print(f"trained {run.name}: {state.iteration} iterations in {seconds:.0f} s, "
           f"last test mean score {score if score is None else round(score, 1)}; run folder {run.out}")
     return TrainResult(run.out, state.iteration, score, seconds, timings.seconds)
-
-
-def _last_checkpoint(out: Path) -> str:
-    latest = out / "checkpoints" / "latest"
-    return f"its last checkpoint ({latest.read_text().strip()}) is intact" if latest.exists() else "no checkpoint yet"
 
 
 def _track_episodes(state: TrainState, data, log, it: int, simulators: list[int]) -> None:
