@@ -119,6 +119,23 @@ def test_random_worlds_come_from_the_generator_pool():
     assert all(name.startswith("random-") for name in env.world_names)
 
 
+def test_the_random_pool_is_the_seeds_own_and_never_a_generate_seeds_world():
+    """``worlds generate --seed k`` stays unseen: no pool (any seed) holds its world."""
+    import numpy as np
+
+    from torchrl_explore.control.train_env import TrainEnv
+    from torchrl_explore.worlds.generate import random_world
+
+    def pool(seed):
+        return [w.to_dict()["walls"] for w in BatchedCorridorEnv("random", random_pool=3, seed=seed).worlds]
+
+    generated = [random_world(np.random.default_rng(k)).to_dict()["walls"] for k in range(3)]
+    assert pool(0) == pool(0) and pool(0) != pool(1)
+    assert not any(walls in generated for walls in pool(0) + pool(1) + pool(2))
+    made = TrainEnv("random", None, {}, backend="batched", envs=2, seed=1, random_pool=3).simulator()
+    assert [w.to_dict()["walls"] for w in made.worlds] == pool(1)  # the run's seed and pool size
+
+
 def _replay_pybullet_poses(world, steps: int, seed: int, **rules):
     """The pybullet env driven by the expert, and the batched env fed the same poses each step."""
     ref = CorridorEnv(world, **rules)

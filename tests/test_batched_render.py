@@ -131,3 +131,53 @@ def test_cuda_render_matches_cpu():
     world = load_world("complex_world")
     poses = sample_poses(world, 16, np.random.default_rng(5))
     assert np.allclose(batched_frames(world, poses, device="cuda"), batched_frames(world, poses), atol=1e-4)
+
+
+def _shown_by_brute_force(key, height, hides, eye_height, max_range):
+    """Per column, the set of shapes that no nearer hiding shape as tall as the camera and as
+    itself hides (at an equal distance: a tall shape of a lower index, or any for a low one)."""
+    n, w, s = key.shape
+    h = height.expand_as(key)
+    tall = hides & (h >= eye_height)
+    out = set()
+    for i in range(n):
+        for j in range(w):
+            for a in range(s):
+                if key[i, j, a] >= max_range:
+                    continue
+                hidden = any(tall[i, j, b] and h[i, j, b] >= h[i, j, a] and (
+                    key[i, j, b] < key[i, j, a] or (key[i, j, b] == key[i, j, a] and (b < a or not tall[i, j, a])))
+                    for b in range(s) if b != a)
+                if not hidden:
+                    out.add((i, j, a))
+    return out
+
+
+def test_visible_shapes_are_those_no_nearer_taller_shape_hides():
+    """Many distinct heights (random worlds in one batch), equal distances included."""
+    from torchrl_explore.batched.render import _visible
+
+    gen = torch.Generator().manual_seed(3)
+    key = torch.randint(1, 12, (4, 7, 9), generator=gen).float() * 0.5  # ties on purpose
+    key[0, 0] = 9.0  # a column beyond the range
+    height = torch.rand(4, 1, 9, generator=gen) * 2
+    hides = torch.rand(4, 7, 9, generator=gen) < 0.7
+    shown, index, low = _visible(key, height, hides, eye_height=0.3, max_range=4.5)
+    ours = {(int(i), int(j), int(index[i, j, k])) for i, j, k in torch.nonzero(shown).tolist()}
+    assert ours == _shown_by_brute_force(key, height, hides, 0.3, 4.5)
+    lower = height.expand_as(key).gather(-1, index) < 0.3
+    assert not (shown & lower & ~low).any()  # a shape lower than the camera sits in a ``low`` slot
+
+
+def test_a_batch_of_random_worlds_renders_each_world_as_alone():
+    """Every world of a batch has its own heights; the batch changes no pixel of any of them."""
+    worlds = [random_world(np.random.default_rng(s)) for s in range(4)]
+    poses = [sample_poses(world, 1, np.random.default_rng(s))[0] for s, world in enumerate(worlds)]
+    from torchrl_explore.batched.pack import pack_worlds
+
+    packed = pack_worlds(worlds, "cpu")
+    which = torch.arange(len(worlds))
+    together = DepthRaycaster().render(torch.tensor(np.array(poses), dtype=torch.float32),
+                                       *packed.render_shapes(which))
+    for i, world in enumerate(worlds):
+        assert np.array_equal(together[i].numpy(), batched_frames(world, [poses[i]])[0])

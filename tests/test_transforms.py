@@ -180,3 +180,14 @@ def test_no_argument_without_shipped_weights_says_how_to_train(tmp_path, monkeyp
         make_perception_transform()
     with pytest.raises(TypeError, match="PerceptionNet or a checkpoint path, got dict"):
         PerceptionTransform({})
+
+
+def test_a_large_batch_is_mapped_in_chunks_as_one(net):
+    """On a CPU the transform maps CPU_CHUNK frames at a time; the result is the whole batch's."""
+    from torchrl_explore.transforms import CPU_CHUNK
+
+    depth = torch.rand(3 * CPU_CHUNK + 1, 1, 120, 160)
+    features = PerceptionTransform(net)(TensorDict(depth=depth, batch_size=[len(depth)]))["features"]
+    torch.testing.assert_close(features, net.features(depth))
+    empty = PerceptionTransform(net)(TensorDict(depth=depth[:0], batch_size=[0]))["features"]
+    assert empty.shape == (0, 64, 15, 20)

@@ -97,6 +97,11 @@ class DepthPreprocess(Transform):
         )
 
 
+#: Frames the CNN maps at once on a CPU: 8 at a time took 0.4x the time per frame of 64 at once
+#: (1 thread, 2-core x86_64 VM).
+CPU_CHUNK = 8
+
+
 class PerceptionTransform(Transform):
     """Frozen perception CNN: preprocessed depth ``(..., 1, 120, 160)`` -> ``(..., 64, 15, 20)``.
 
@@ -151,8 +156,13 @@ class PerceptionTransform(Transform):
                               " (DepthPreprocess output)")
         lead = x.shape[:-3]
         device = next(self.model.parameters()).device
+        frames = x.reshape(-1, *self._input_shape).to(device)
+        # On a CPU the CNN runs fastest a few frames at a time: a large batch's activations
+        # (2.4 MB a frame after the first conv) leave the cache (README, Speed).
+        chunk = len(frames) if device.type == "cuda" else CPU_CHUNK
         with torch.no_grad():
-            maps = self.model.features(x.reshape(-1, *self._input_shape).to(device))
+            maps = torch.cat([self.model.features(part) for part in frames.split(max(chunk, 1))]) if len(frames) \
+                else self.model.features(frames)
         return maps.reshape(*lead, *self.model.config.feature_shape).to(x.device)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

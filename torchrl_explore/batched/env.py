@@ -25,6 +25,8 @@ CAUSES = ("", "min_depth", "wall_contact", "obstacle_contact", "stuck", "no_prog
 RUNNING, MIN_DEPTH, WALL_CONTACT, OBSTACLE_CONTACT, STUCK, NO_PROGRESS, TIME_LIMIT = range(len(CAUSES))
 #: Random starts are drawn this many at a time per robot, up to 1000 draws (as the pybullet env).
 _DRAWS_PER_ROUND = 16
+#: Second word of the random pool's seed (``default_rng([seed, RANDOM_POOL_STREAM])``).
+RANDOM_POOL_STREAM = 0x9001
 
 
 class BatchedCorridorEnv(EnvBase):
@@ -75,7 +77,8 @@ class BatchedCorridorEnv(EnvBase):
     ``world``: as the pybullet env's (a built-in name, a world file, a :class:`World`,
     ``"random"``, or a list of them, one drawn per episode of each robot). ``"random"`` draws from
     a pool of ``random_pool`` random worlds made with ``worlds/generate.py`` when the env is built
-    (seeded by ``seed``), a new one per episode. ``config`` / keyword :class:`EnvConfig` fields,
+    (seeded by ``seed``, apart from the worlds of ``worlds generate --seed``: those stay unseen), a
+    new one per episode. ``config`` / keyword :class:`EnvConfig` fields,
     ``camera`` as the pybullet env's. ``robot`` / ``sim`` must be the defaults unless
     ``response`` gives a command-response table measured for them
     (:func:`~torchrl_explore.batched.calibrate.measure_command_response`).
@@ -115,7 +118,9 @@ class BatchedCorridorEnv(EnvBase):
         fixed = [w for w in choices if not (isinstance(w, str) and w == RANDOM_WORLDS)]
         pool = []
         if len(fixed) < len(choices):
-            rng = np.random.default_rng(seed)
+            # A seed stream of its own: no world of the pool is the world of any integer seed
+            # given to ``random_world`` (``torchrl-explore worlds generate --seed``).
+            rng = np.random.default_rng([seed, RANDOM_POOL_STREAM])
             pool = [random_world(rng, name=f"random-{i}") for i in range(random_pool)]
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config, self.robot_config, self.camera_config, self.sim_config = config, robot, camera, sim

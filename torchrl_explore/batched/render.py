@@ -116,15 +116,12 @@ class DepthRaycaster:
         fwd = torch.stack([torch.cos(pose[:, 2]), torch.sin(pose[:, 2])], -1)
         left = torch.stack([-fwd[:, 1], fwd[:, 0]], -1)
         parts = [_box_hits(boxes, eye, fwd, left, self.lateral)]
-        heights = [boxes.height[boxes.valid]]
         planes = None  # per column and solid: the side planes that bound it, traced row by row
         if solids is not None and solids.valid.shape[1] > 0:
             *part, planes = _solid_hits(solids, eye, fwd, left, self.lateral, h, cam.max_range)
             parts.append(part)
-            heights.append(solids.height[solids.valid])
-        levels = torch.unique(torch.cat(heights)).tolist()
         key, top_in, top_out, height, hides = (torch.cat(p, -1) for p in zip(*parts))
-        shown, index, low = _visible(key, height, hides, levels=levels, eye_height=h, max_range=cam.max_range)
+        shown, index, low = _visible(key, height, hides, eye_height=h, max_range=cam.max_range)
         height = height.expand_as(key)
         near, top_in, top_out, height = (v.gather(-1, index) for v in (key, top_in, top_out, height))
         solid = shown & (index >= boxes.valid.shape[1])
@@ -271,49 +268,47 @@ def _trace_side(planes: torch.Tensor, slope: torch.Tensor, eye_height: float, he
     return torch.where(seen, f_in, math.inf)
 
 
-def _visible(key, height, hides, levels: list[float], eye_height: float, max_range: float):
+def _visible(key, height, hides, eye_height: float, max_range: float):
     """The shapes each column can see, as (N, W, K) slots of shape indices.
 
     A shape is hidden from every row of a column by any nearer one that ``hides`` (its side spans
     the column from the floor up) and is at least as tall as the camera and as itself; one beyond
-    ``max_range`` reads as the clamp anyway. So among the shapes that hide and are at least as
-    tall as the camera, only the nearest of those at least as tall as each height level can
-    show: one slot per level. The other shapes (lower than the camera, or solids seen at their
-    silhouette) that no such nearer one hides get slots too, as many as the column with the most
-    of them needs; ``low`` marks the slots that may hold a shape lower than the camera (their
-    tops can show).
+    ``max_range`` reads as the clamp anyway. So of the shapes that hide and are at least as tall
+    as the camera, taken nearest first, only those taller than every nearer one can show (each
+    column's "records", a few however many heights the batch's worlds have). The other shapes
+    (lower than the camera, or solids seen at their silhouette) that no such nearer one hides get
+    slots too, as many as the column with the most of them needs; ``low`` marks the slots that
+    may hold a shape lower than the camera (their tops can show).
 
     ``key`` and ``hides`` are per column and shape (N, W, S), ``height`` per shape (N, 1, S).
 
     Returns:
         shown (N, W, K) bool, index (N, W, K) into the shapes, low (K,) bool
     """
+    height = height.expand_as(key)
     tall = hides & (height >= eye_height)
-    tall_levels = sorted(lv for lv in levels if lv >= eye_height)
-    shown, indices, bests = [], [], []
-    for level in reversed(tall_levels):  # tallest first
-        best, index = torch.where(tall & (height >= level), key, math.inf).min(-1, keepdim=True)
-        if indices:  # the same shape as the next-taller level's slot: shown in this one only
-            shown[-1] &= indices[-1] != index
-        shown.append(best < max_range)
-        indices.append(index)
-        bests.append(best)
-    low = [False] * len(indices)
+    # Tall shapes nearest first (a tie: the lower index first); a record is taller than all before it.
+    near, order = torch.where(tall & (key < max_range), key, math.inf).sort(dim=-1, stable=True)
+    tall_height = torch.where(torch.isfinite(near), height.gather(-1, order), -math.inf)
+    before = torch.cat([torch.full_like(tall_height[..., :1], -math.inf), tall_height.cummax(-1).values[..., :-1]], -1)
+    record = torch.isfinite(near) & (tall_height > before)
+    count = int(record.sum(-1).max()) if record.numel() else 0
+    slot = torch.sort((~record).to(torch.uint8), dim=-1, stable=True).indices[..., :count]  # the records, in order
+    shown, indices, low = [record.gather(-1, slot)], [order.gather(-1, slot)], [False] * count
     others = ~tall & (key < max_range)
     if bool(others.any()):
-        if bests:  # the nearest shape that hides a shape of each height: the level at or above it
-            best = torch.cat(bests[::-1] + [torch.full_like(bests[0], math.inf)], -1)  # by level, ascending
-            where = torch.searchsorted(torch.tensor(tall_levels, device=key.device), height.clamp(min=eye_height))
-            others &= key < best.gather(-1, where.expand_as(key))
-        count = int(others.sum(-1).max())  # slots enough for the column that needs the most
-        if count:
-            near, index = torch.where(others, key, math.inf).topk(count, dim=-1, largest=False)
+        if count:  # the nearest record at least as tall as a shape (and the camera) hides it
+            record_height = torch.where(shown[0], tall_height.gather(-1, slot), math.inf).contiguous()
+            record_near = torch.cat([torch.where(shown[0], near.gather(-1, slot), math.inf),
+                                     torch.full_like(near[..., :1], math.inf)], -1)
+            first = torch.searchsorted(record_height, height.clamp(min=eye_height).contiguous())
+            others &= key < record_near.gather(-1, first)
+        extra = int(others.sum(-1).max())  # slots enough for the column that needs the most
+        if extra:
+            near, index = torch.where(others, key, math.inf).topk(extra, dim=-1, largest=False)
             seen = torch.isfinite(near)
-            lower = seen & (height.expand_as(key).gather(-1, index) < eye_height)
+            lower = seen & (height.gather(-1, index) < eye_height)
             shown.append(seen)
             indices.append(index)
             low += lower.flatten(0, 1).any(0).tolist()
-    if not indices:
-        empty = key[..., :0]
-        return empty.bool(), empty.long(), torch.zeros(0, dtype=torch.bool)
     return torch.cat(shown, -1), torch.cat(indices, -1), torch.tensor(low, dtype=torch.bool)

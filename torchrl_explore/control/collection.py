@@ -60,6 +60,8 @@ class Scale:
         envs: robots of the batched backend; every collector step is one frame of each.
         updates_per_batch: gradient steps per collector step of the batched backend (the
             pybullet layouts make one per frame).
+        random_pool: random worlds the batched backend draws from for ``"random"`` (made when
+            the env is built; the pybullet env makes a new one per episode instead).
     """
 
     workers: int = 1
@@ -68,9 +70,10 @@ class Scale:
     backend: str = "pybullet"
     envs: int = 1
     updates_per_batch: int = 1
+    random_pool: int = 64
 
     def __post_init__(self):
-        for name in ("workers", "envs_per_worker", "envs", "updates_per_batch"):
+        for name in ("workers", "envs_per_worker", "envs", "updates_per_batch", "random_pool"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
@@ -78,9 +81,10 @@ class Scale:
             raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.backend == "batched" and (self.workers > 1 or self.ray is not None):
             raise ValueError("--backend batched steps all its robots in this process: use --envs N, not --workers or --ray")
-        if self.backend == "pybullet" and (self.envs > 1 or self.updates_per_batch > 1):
-            raise ValueError("--envs and --updates-per-batch go with --backend batched; pybullet simulators scale "
-                             "with --workers")
+        if self.backend == "pybullet" and (self.envs > 1 or self.updates_per_batch > 1
+                                           or self.random_pool != Scale.random_pool):
+            raise ValueError("--envs, --updates-per-batch and --random-pool go with --backend batched; pybullet "
+                             "simulators scale with --workers (and draw a new random world every episode)")
         if self.ray is not None:
             try:
                 import ray  # noqa: F401

@@ -142,6 +142,21 @@ PRESETS: dict[str, DQNConfig] = {
         env={"start": "route", "reward": "progress", "no_progress_steps": 20},
     ),
 }
+# The explorer (recipes/explorer.py): ``tuned`` at the batched backend's scale, a million frames of
+# many robots in a pool of random worlds: epsilon anneals over the first fifth of the run, the target
+# network is copied every 1,000 gradient steps, the replay memory holds the last 20,000 frames (3 GB
+# of feature maps), sampled 64 at a time.
+PRESETS["explorer"] = PRESETS["tuned"].replace(
+    iterations=1_000_000,
+    batch_size=64,
+    buffer_size=20_000,
+    learning_starts=5_000,
+    target_update=1_000,
+    eps_steps=200_000,
+    q_every=10_000,
+    test_every=100_000,
+    checkpoint_every=100_000,
+)
 
 
 def preset(name: str, **overrides: Any) -> DQNConfig:

@@ -90,7 +90,8 @@ def parse_overrides(pairs: list[str]) -> dict:
     return overrides
 
 
-def build_parser(world: str, default_preset: str, description: str) -> argparse.ArgumentParser:
+def build_parser(world: str, default_preset: str, description: str, **defaults) -> argparse.ArgumentParser:
+    """A recipe's options; ``defaults``: the recipe's own defaults of any of them (e.g. ``envs=64``)."""
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=default_preset,
                         help=f"DQN settings (default: {default_preset})")
@@ -129,24 +130,31 @@ def build_parser(world: str, default_preset: str, description: str) -> argparse.
                              "started for the run, or on the cluster at ADDRESS (e.g. auto, HOST:6379); "
                              "needs pip install 'torchrl_explore[ray]'")
     parser.add_argument("--backend", choices=BACKENDS, default="pybullet",
-                        help="simulator: pybullet (the reference, default) or batched (N robots stepped at once "
-                             "in torch, CPU or CUDA, checked against pybullet)")
+                        help="simulator: pybullet (the reference) or batched (N robots stepped at once in torch, "
+                             "CPU or CUDA, checked against pybullet); default %(default)s")
     parser.add_argument("--envs", type=int, default=1, metavar="N",
-                        help="robots of the batched backend; each collector step is one frame of each (default 1)")
+                        help="robots of the batched backend; each collector step is one frame of each "
+                             "(default %(default)s)")
     parser.add_argument("--updates-per-batch", type=int, default=1, metavar="K",
-                        help="gradient steps per collector step of the batched backend (default 1)")
+                        help="gradient steps per collector step of the batched backend (default %(default)s)")
+    parser.add_argument("--random-pool", type=int, default=Scale.random_pool, metavar="W",
+                        help="random worlds made for --world random on the batched backend, seeded by --seed "
+                             "(default %(default)s; pybullet makes a new one every episode)")
+    parser.set_defaults(**defaults)
     return parser
 
 
-def open_run(argv: list[str] | None, *, world: str, default_preset: str, description: str) -> Run:
+def open_run(argv: list[str] | None, *, world: str, default_preset: str, description: str, **defaults) -> Run:
     """Parse a recipe's options (``argv``; ``None``: the command line's) and open its run folder.
+    ``defaults``: the recipe's own defaults of options (e.g. ``backend="batched"``).
 
     Raises:
         ValueError: a bad option value, config field, env option or run folder, named.
     """
-    parser = build_parser(world, default_preset, description)
+    parser = build_parser(world, default_preset, description, **defaults)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch)
+    scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch,
+                  args.random_pool)
     _check_device(args.device)
     if args.resume:
         out = Path(args.resume)

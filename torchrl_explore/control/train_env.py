@@ -34,6 +34,8 @@ class TrainEnv:
         backend: "pybullet" (one simulator) or "batched" (``envs`` robots in one
             :class:`~torchrl_explore.batched.BatchedCorridorEnv`).
         envs: robots of the batched backend.
+        seed: seeds the batched backend's pool of random worlds (the run's seed).
+        random_pool: random worlds in that pool.
     """
 
     world: object
@@ -43,10 +45,13 @@ class TrainEnv:
     finetune: bool = False
     backend: str = "pybullet"
     envs: int = 1
+    seed: int = 0
+    random_pool: int = 64
 
     def simulator(self) -> EnvBase:
         if self.backend == "batched":
-            return BatchedCorridorEnv(self.world, num_envs=self.envs, device=self.device, **self.overrides)
+            return BatchedCorridorEnv(self.world, num_envs=self.envs, device=self.device, seed=self.seed,
+                                      random_pool=self.random_pool, **self.overrides)
         return make_gym_env(self.world, device=self.device, **self.overrides)
 
     def transform(self):
