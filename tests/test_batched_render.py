@@ -153,9 +153,14 @@ def _shown_by_brute_force(key, height, hides, eye_height, max_range):
     return out
 
 
-def test_visible_shapes_are_those_no_nearer_taller_shape_hides():
-    """Many distinct heights (random worlds in one batch), equal distances included."""
+@pytest.mark.parametrize("passes", [0, 100], ids=["by_record", "by_level"])
+def test_visible_shapes_are_those_no_nearer_taller_shape_hides(passes, monkeypatch):
+    """Many distinct heights (random worlds in one batch), equal distances included; both ways
+    of finding the tall shapes that show."""
+    from torchrl_explore.batched import render
     from torchrl_explore.batched.render import _visible
+
+    monkeypatch.setattr(render, "LEVEL_PASSES", passes)
 
     gen = torch.Generator().manual_seed(3)
     key = torch.randint(1, 12, (4, 7, 9), generator=gen).float() * 0.5  # ties on purpose

@@ -268,41 +268,40 @@ def _trace_side(planes: torch.Tensor, slope: torch.Tensor, eye_height: float, he
     return torch.where(seen, f_in, math.inf)
 
 
+#: Up to this many distinct heights of shapes as tall as the camera in a batch, the tall shapes
+#: that show are found with one pass per height (the built-in worlds have 1-3); more (a batch of
+#: random worlds has dozens) with one sort per column instead.
+LEVEL_PASSES = 6
+
+
 def _visible(key, height, hides, eye_height: float, max_range: float):
     """The shapes each column can see, as (N, W, K) slots of shape indices.
 
     A shape is hidden from every row of a column by any nearer one that ``hides`` (its side spans
     the column from the floor up) and is at least as tall as the camera and as itself; one beyond
     ``max_range`` reads as the clamp anyway. So of the shapes that hide and are at least as tall
-    as the camera, taken nearest first, only those taller than every nearer one can show (each
-    column's "records", a few however many heights the batch's worlds have). The other shapes
-    (lower than the camera, or solids seen at their silhouette) that no such nearer one hides get
-    slots too, as many as the column with the most of them needs; ``low`` marks the slots that
-    may hold a shape lower than the camera (their tops can show).
+    as the camera, only those taller than every nearer one can show (:func:`_tall_by_level`,
+    :func:`_tall_by_record`). The other shapes (lower than the camera, or solids seen at their
+    silhouette) that no such nearer one hides get slots too, as many as the column with the most
+    of them needs; ``low`` marks the slots that may hold a shape lower than the camera (their
+    tops can show).
 
     ``key`` and ``hides`` are per column and shape (N, W, S), ``height`` per shape (N, 1, S).
 
     Returns:
         shown (N, W, K) bool, index (N, W, K) into the shapes, low (K,) bool
     """
+    levels = torch.unique(height[height >= eye_height])
     height = height.expand_as(key)
     tall = hides & (height >= eye_height)
-    # Tall shapes nearest first (a tie: the lower index first); a record is taller than all before it.
-    near, order = torch.where(tall & (key < max_range), key, math.inf).sort(dim=-1, stable=True)
-    tall_height = torch.where(torch.isfinite(near), height.gather(-1, order), -math.inf)
-    before = torch.cat([torch.full_like(tall_height[..., :1], -math.inf), tall_height.cummax(-1).values[..., :-1]], -1)
-    record = torch.isfinite(near) & (tall_height > before)
-    count = int(record.sum(-1).max()) if record.numel() else 0
-    slot = torch.sort((~record).to(torch.uint8), dim=-1, stable=True).indices[..., :count]  # the records, in order
-    shown, indices, low = [record.gather(-1, slot)], [order.gather(-1, slot)], [False] * count
+    find = _tall_by_level if len(levels) <= LEVEL_PASSES else _tall_by_record
+    shown, index, bound_height, bound_near = find(key, height, tall, levels, max_range)
+    shown, indices, low = [shown], [index], [False] * shown.shape[-1]
     others = ~tall & (key < max_range)
     if bool(others.any()):
-        if count:  # the nearest record at least as tall as a shape (and the camera) hides it
-            record_height = torch.where(shown[0], tall_height.gather(-1, slot), math.inf).contiguous()
-            record_near = torch.cat([torch.where(shown[0], near.gather(-1, slot), math.inf),
-                                     torch.full_like(near[..., :1], math.inf)], -1)
-            first = torch.searchsorted(record_height, height.clamp(min=eye_height).contiguous())
-            others &= key < record_near.gather(-1, first)
+        if bound_height.shape[-1]:  # the nearest tall shape at least as tall as a shape (and the camera) hides it
+            first = torch.searchsorted(bound_height.contiguous(), height.clamp(min=eye_height).contiguous())  # (N, W, S)
+            others &= key < torch.cat([bound_near, torch.full_like(key[..., :1], math.inf)], -1).gather(-1, first)
         extra = int(others.sum(-1).max())  # slots enough for the column that needs the most
         if extra:
             near, index = torch.where(others, key, math.inf).topk(extra, dim=-1, largest=False)
@@ -312,3 +311,41 @@ def _visible(key, height, hides, eye_height: float, max_range: float):
             indices.append(index)
             low += lower.flatten(0, 1).any(0).tolist()
     return torch.cat(shown, -1), torch.cat(indices, -1), torch.tensor(low, dtype=torch.bool)
+
+
+def _tall_by_level(key, height, tall, levels, max_range):
+    """The tall shapes that show, one pass per height level: the nearest tall shape at least that
+    tall (shown once, in the tallest level it is nearest for).
+
+    Returns:
+        shown, index (N, W, L) slots; bound_height, ascending heights (L,) or per column
+        (N, W, L), and bound_near (N, W, L): the nearest tall shape at least that tall, for
+        :func:`_visible`'s other shapes.
+    """
+    shown, indices, bests = [], [], []
+    for level in levels.flip(0).tolist():  # tallest first
+        best, index = torch.where(tall & (height >= level), key, math.inf).min(-1, keepdim=True)
+        if indices:  # the same shape as the next-taller level's slot: shown in this one only
+            shown[-1] &= indices[-1] != index
+        shown.append(best < max_range)
+        indices.append(index)
+        bests.append(best)
+    if not indices:
+        empty = key[..., :0]
+        return empty.bool(), empty.long(), levels.to(key.dtype), empty
+    return torch.cat(shown, -1), torch.cat(indices, -1), levels.to(key.dtype), torch.cat(bests[::-1], -1)
+
+
+def _tall_by_record(key, height, tall, levels, max_range):
+    """The tall shapes that show, by one sort per column: nearest first (a tie: the lower index
+    first), those taller than every nearer one (the column's "records", a few however many
+    heights the batch has). Returns what :func:`_tall_by_level` does, with the records as bounds."""
+    near, order = torch.where(tall & (key < max_range), key, math.inf).sort(dim=-1, stable=True)
+    tall_height = torch.where(torch.isfinite(near), height.gather(-1, order), -math.inf)
+    before = torch.cat([torch.full_like(tall_height[..., :1], -math.inf), tall_height.cummax(-1).values[..., :-1]], -1)
+    record = torch.isfinite(near) & (tall_height > before)
+    count = int(record.sum(-1).max()) if record.numel() else 0
+    slot = torch.sort((~record).to(torch.uint8), dim=-1, stable=True).indices[..., :count]  # the records, in order
+    shown = record.gather(-1, slot)
+    bound_height = torch.where(shown, tall_height.gather(-1, slot), math.inf)
+    return shown, order.gather(-1, slot), bound_height, torch.where(shown, near.gather(-1, slot), math.inf)
