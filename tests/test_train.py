@@ -153,3 +153,23 @@ def _frozen_policy(tmp_path, perception):
     run = tmp_path / "frozen"
     train(preset("tuned", **{**TINY, "iterations": 10}), "straight_corridor", run, perception=perception)
     return run / "policy.pt"
+
+
+def test_export_policy_from_a_checkpoint_gives_that_checkpoints_weights(tmp_path, perception):
+    """``export-policy RUN/checkpoints/it_N`` writes the weights the run had at frame N: at the last
+    checkpoint, the run's own policy.pt (half precision); a folder that is not a checkpoint is one error."""
+    run = tmp_path / "run"
+    train(preset("paper", **TINY), "straight_corridor", run, seed=2, perception=perception)
+    earlier_checkpoint, last = sorted((run / "checkpoints").glob("it_*"))  # frames 30 and 40: the run keeps two
+    dst = tmp_path / "mid.pt"
+    assert cli_main(["export-policy", str(last), str(dst)]) == 0
+    exported = torch.load(dst, weights_only=True)
+    final = torch.load(run / "policy.pt", weights_only=True)
+    assert exported["world"] == final["world"] == "straight_corridor" and exported["hidden"] == [16, 8, 8]
+    assert all(torch.equal(exported["control"][k], final["control"][k].half()) for k in final["control"])
+    earlier = tmp_path / "earlier.pt"
+    assert cli_main(["export-policy", str(earlier_checkpoint), str(earlier)]) == 0
+    assert any(not torch.equal(torch.load(earlier, weights_only=True)["control"][k], exported["control"][k])
+               for k in final["control"])
+    assert cli_main(["export-policy", str(tmp_path), str(tmp_path / "x.pt")]) == 2
+    assert not (tmp_path / "x.pt").exists()

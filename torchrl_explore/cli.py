@@ -82,7 +82,17 @@ def _evaluate(args) -> None:
 def _export_policy(args) -> None:
     from .control.run_folder import export_policy
 
-    path = export_policy(args.policy, args.out, half=not args.full_precision)
+    source = Path(args.policy)
+    if source.is_dir():  # a checkpoint folder: its policy first, then the same export as a policy file's
+        import tempfile
+
+        from .control.checkpointer import checkpoint_policy
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_policy(checkpoint_policy(source, Path(tmp) / "policy.pt"), args.out,
+                                 half=not args.full_precision)
+    else:
+        path = export_policy(args.policy, args.out, half=not args.full_precision)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
@@ -226,8 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
     bench.set_defaults(func=_bench)
 
-    export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision)")
-    export.add_argument("policy", help="RUN/policy.pt or RUN/policy_best.pt")
+    export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision), or "
+                                                   "write one from a checkpoint")
+    export.add_argument("policy", help="RUN/policy.pt, RUN/policy_best.pt, or a checkpoint RUN/checkpoints/it_N "
+                                       "(the weights mid-way)")
     export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
     export.set_defaults(func=_export_policy)

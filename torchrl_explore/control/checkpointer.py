@@ -192,6 +192,33 @@ class Checkpointer:
             return None
 
 
+def checkpoint_policy(checkpoint: str | Path, dst: str | Path) -> Path:
+    """Write the policy file of a run's checkpoint (``RUN/checkpoints/it_N``): the weights of a
+    run mid-way, which the run folder otherwise keeps only as its last and best policies.
+
+    Raises:
+        RunFolderError: not a checkpoint folder of a run folder, or its state is unreadable.
+    """
+    from ..perception.checkpoint import load_checkpoint
+    from .config import DQNConfig
+    from .network import make_actor
+
+    checkpoint = Path(checkpoint)
+    out = checkpoint.parent.parent
+    if checkpoint.parent.name != "checkpoints" or not (out / "config.json").is_file():
+        raise run_folder.RunFolderError(f"{checkpoint} is not a checkpoint folder of a run (RUN/checkpoints/it_N)")
+    state = Checkpointer._read(checkpoint / "state.pt")
+    if state is None or "actor" not in state:
+        raise run_folder.RunFolderError(f"{checkpoint / 'state.pt'} is missing or unreadable")
+    saved = run_folder.read_config(out)
+    config, perception = DQNConfig(**saved["dqn"]), saved["perception"]
+    cnn = load_checkpoint(perception or run_folder.SHIPPED_PERCEPTION) if config.finetune_perception else None
+    actor = make_actor(config.hidden, cnn)
+    actor.load_state_dict(state["actor"])
+    return run_folder.save_policy(out, actor, config, perception, run_folder.world_label(run_folder.read_worlds(out)),
+                                  path=Path(dst))
+
+
 def load_tests(out: str | Path) -> list[dict]:
     """The test episodes (with trajectories) kept in the run's newest checkpoint."""
     payload = Checkpointer(out, parts={}, buffer=None).latest()
