@@ -7,13 +7,14 @@
 Per world (``--worlds``) and torch thread count (``--threads``):
 
 - ``cnn_alone``: the frozen perception CNN (``make_perception_transform``), ms per frame one at a
-  time and ``--cnn-chunk`` at a time: with the CNN, neither env can step faster than this.
+  time and ``CPU_CHUNK`` (8) at a time, as the transform maps a batch on a CPU: with the CNN,
+  neither env can step faster than this.
 - ``pybullet``: the pybullet env as the trainer uses it (TorchRL ``GymEnv``, random commands,
   ``step_and_maybe_reset``), env steps/s without and with the CNN mapping each new frame, and
   its bare render (``getCameraImage``) frames/s at route starts.
 - ``batched``: for each N of ``--sizes``, ``BatchedCorridorEnv(world, N)`` the same way (env
   steps/s counts every sub-env's step), without and with the CNN (once per batch: the N new
-  frames and those of restarted episodes, ``--cnn-chunk`` at a time), and the bare ray caster's
+  frames and those of restarted episodes, chunked by the transform itself), and the bare ray caster's
   frames/s at N poses at a time.
 - ``ratio_at_64``: batched env steps/s at N = 64 over the pybullet env's, without and with the CNN.
 
@@ -47,14 +48,16 @@ from tensordict import TensorDict
 
 from torchrl_explore.batched import BatchedCorridorEnv
 from torchrl_explore.batched.pack import pack_worlds
+from torchrl_explore.transforms import CPU_CHUNK
 from torchrl_explore.worlds import load_world, parse_world
 
 
-def _timed_env(env, steps: int, perception=None, chunk: int = 8, seed: int = 0) -> float:
+def _timed_env(env, steps: int, perception=None, seed: int = 0) -> float:
     """Seconds for ``steps`` steps with random commands (after a warm-up of 2).
 
     With ``perception`` (the frozen CNN's Compose) every step also maps its new frames: the N
-    next frames and the first frames of the episodes that restarted, ``chunk`` frames at a time.
+    next frames and the first frames of the episodes that restarted, in one call (the transform
+    maps them a few at a time on a CPU, as in training).
     """
     gen = torch.Generator().manual_seed(seed)
     td = env.reset()
@@ -68,8 +71,7 @@ def _timed_env(env, steps: int, perception=None, chunk: int = 8, seed: int = 0) 
             frames = out["next", "depth"].reshape(-1, *out["next", "depth"].shape[-2:])
             restarted = out["next", "done"].reshape(-1)
             frames = torch.cat([frames, td["depth"].reshape(frames.shape)[restarted]])
-            for part in frames.split(chunk):
-                perception(TensorDict({"depth": part}, [part.shape[0]]))
+            perception(TensorDict({"depth": frames}, [frames.shape[0]]))
         return td
 
     for _ in range(2):
@@ -88,11 +90,11 @@ def _perception(device="cpu"):
     return make_perception_transform(del_keys=True).to(device)
 
 
-def cnn_rate(chunk: int, frames: int = 64) -> dict:
-    """The frozen CNN alone, ms per frame, one frame at a time and ``chunk`` at a time."""
+def cnn_rate(frames: int = 64) -> dict:
+    """The frozen CNN alone, ms per frame, one frame at a time and ``CPU_CHUNK`` at a time."""
     perception = _perception()
     out = {}
-    for size in (1, chunk):
+    for size in (1, CPU_CHUNK):
         batch = TensorDict({"depth": torch.rand(size, 120, 160) * 4.5}, [size])
         perception(batch.clone())
         start = time.perf_counter()
@@ -102,12 +104,12 @@ def cnn_rate(chunk: int, frames: int = 64) -> dict:
     return out
 
 
-def pybullet_rates(world, steps: int, chunk: int) -> dict:
+def pybullet_rates(world, steps: int) -> dict:
     from torchrl_explore.envs import make_gym_env
 
     env = make_gym_env(world, start="route")
     bare = steps / _timed_env(env, steps)
-    cnn = steps / _timed_env(env, steps, _perception(), chunk)
+    cnn = steps / _timed_env(env, steps, _perception())
     env.close()
     return {"env_steps_per_s": round(bare, 1), "env_steps_per_s_cnn": round(cnn, 1),
             "render_fps": round(_pybullet_render_rate(world, steps), 1)}
@@ -133,11 +135,11 @@ def _poses(world, n: int, seed: int = 0) -> list:
     return [tuple(p) for p in env.reset()["info", "pose"].tolist()]
 
 
-def batched_rates(world, n: int, steps: int, chunk: int, device: str = "cpu") -> dict:
+def batched_rates(world, n: int, steps: int, device: str = "cpu") -> dict:
     env = BatchedCorridorEnv(world, num_envs=n, device=device, start="route")
     bare = n * steps / _timed_env(env, steps)
     cnn_steps = max(3, steps // 4)  # the CNN makes each step slower: time fewer
-    cnn = n * cnn_steps / _timed_env(env, cnn_steps, _perception(device), chunk)
+    cnn = n * cnn_steps / _timed_env(env, cnn_steps, _perception(device))
     return {"env_steps_per_s": round(bare, 1), "env_steps_per_s_cnn": round(cnn, 1),
             "render_fps": round(_render_rate(world, n, steps, device), 1)}
 
@@ -353,7 +355,7 @@ def _rays(raycaster, pose):
     return rays, (1.0 / norm).reshape(-1)  # planar depth = t / |d| since d's forward component is 1
 
 
-def cuda_rates(worlds, sizes, budget: int, chunk: int) -> dict:
+def cuda_rates(worlds, sizes, budget: int) -> dict:
     if not torch.cuda.is_available():
         return {"available": False, "why": "no CUDA device on this machine"}
     out = {"available": True, "device": torch.cuda.get_device_name(0), "worlds": {}}
@@ -364,7 +366,7 @@ def cuda_rates(worlds, sizes, budget: int, chunk: int) -> dict:
             env = BatchedCorridorEnv(world, num_envs=n, device="cuda", start="route")
             steps = max(10, budget // n)
             rate = n * steps / _timed_env(env, steps)
-            cnn = n * max(3, steps // 4) / _timed_env(env, max(3, steps // 4), _perception("cuda"), max(chunk, n))
+            cnn = n * max(3, steps // 4) / _timed_env(env, max(3, steps // 4), _perception("cuda"))
             rows[str(n)] = {"env_steps_per_s": round(rate, 1), "env_steps_per_s_cnn": round(cnn, 1),
                             "render_fps": round(_render_rate(world, n, steps, "cuda"), 1),
                             "peak_gpu_mb": round(torch.cuda.max_memory_allocated() / 2**20, 1)}
@@ -381,13 +383,13 @@ def measure_world(world: str, threads: int, args) -> dict:
     rounds = []
     bar = tqdm(total=args.rounds * (2 + len(args.sizes)), desc=f"{world}, {threads} thread(s)", unit="part", file=sys.stderr)
     for _ in range(args.rounds):
-        row = {"cnn_alone": cnn_rate(args.cnn_chunk)}
+        row = {"cnn_alone": cnn_rate()}
         bar.update()
-        row["pybullet"] = pybullet_rates(world, args.pybullet_steps, args.cnn_chunk)
+        row["pybullet"] = pybullet_rates(world, args.pybullet_steps)
         bar.update()
         row["batched"] = {}
         for n in args.sizes:
-            row["batched"][str(n)] = batched_rates(world, n, _steps_for(n, args.budget), args.cnn_chunk)
+            row["batched"][str(n)] = batched_rates(world, n, _steps_for(n, args.budget))
             bar.update()
         if "64" in row["batched"]:
             b, p = row["batched"]["64"], row["pybullet"]
@@ -415,8 +417,6 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=1500, help="sub-env steps timed per batched measurement")
     parser.add_argument("--rounds", type=int, default=3, help="measurement rounds (medians reported)")
     parser.add_argument("--pybullet-steps", type=int, default=300)
-    parser.add_argument("--cnn-chunk", type=int, default=8, help="frames the CNN maps at once (fastest per frame "
-                        "on a small CPU: its activations stay in cache)")
     parser.add_argument("--device", default="cpu", help="cpu, or cuda: the CUDA section at --sizes")
     parser.add_argument("--skip", nargs="*", default=[], choices=["worlds", "world_size", "memory", "open3d"])
     args = parser.parse_args()
@@ -424,7 +424,7 @@ def main() -> None:
     report = {"benchmark": "batched", "machine": f"{platform.machine()}, {os.cpu_count()} cores",
               "torch": torch.__version__, "load_average_start": [round(x, 2) for x in os.getloadavg()]}
     if args.device == "cuda":
-        report["cuda"] = cuda_rates(args.worlds, args.sizes, args.budget * 20, args.cnn_chunk)
+        report["cuda"] = cuda_rates(args.worlds, args.sizes, args.budget * 20)
     elif "worlds" not in args.skip:
         report["worlds"] = {}
         for world in args.worlds:

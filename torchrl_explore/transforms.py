@@ -159,10 +159,9 @@ class PerceptionTransform(Transform):
         frames = x.reshape(-1, *self._input_shape).to(device)
         # On a CPU the CNN runs fastest a few frames at a time: a large batch's activations
         # (2.4 MB a frame after the first conv) leave the cache (README, Speed).
-        chunk = len(frames) if device.type == "cuda" else CPU_CHUNK
-        with torch.no_grad():
-            maps = torch.cat([self.model.features(part) for part in frames.split(max(chunk, 1))]) if len(frames) \
-                else self.model.features(frames)
+        chunk = max(len(frames), 1) if device.type == "cuda" else CPU_CHUNK
+        with torch.no_grad():  # (an empty batch splits into one empty part)
+            maps = torch.cat([self.model.features(part) for part in frames.split(chunk)])
         return maps.reshape(*lead, *self.model.config.feature_shape).to(x.device)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
