@@ -82,15 +82,10 @@ def _evaluate(args) -> None:
 def _export_policy(args) -> None:
     from .control.run_folder import export_policy
 
-    source = Path(args.policy)
-    if source.is_dir():  # a checkpoint folder: its policy first, then the same export as a policy file's
-        import tempfile
-
+    if Path(args.policy).is_dir():  # a checkpoint folder
         from .control.checkpointer import checkpoint_policy
 
-        with tempfile.TemporaryDirectory() as tmp:
-            path = export_policy(checkpoint_policy(source, Path(tmp) / "policy.pt"), args.out,
-                                 half=not args.full_precision)
+        path = checkpoint_policy(args.policy, args.out, half=not args.full_precision)
     else:
         path = export_policy(args.policy, args.out, half=not args.full_precision)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

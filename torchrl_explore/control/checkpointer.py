@@ -192,16 +192,17 @@ class Checkpointer:
             return None
 
 
-def checkpoint_policy(checkpoint: str | Path, dst: str | Path) -> Path:
-    """Write the policy file of a run's checkpoint (``RUN/checkpoints/it_N``): the weights of a
-    run mid-way, which the run folder otherwise keeps only as its last and best policies.
+def checkpoint_policy(checkpoint: str | Path, dst: str | Path, half: bool = True) -> Path:
+    """Write the policy file of a run's checkpoint (``RUN/checkpoints/it_N``), control weights in
+    half precision unless ``half`` is false: the weights of a run mid-way, which the run folder
+    otherwise keeps only as its last and best policies.
 
     Raises:
         RunFolderError: not a checkpoint folder of a run folder, or its state is unreadable.
     """
-    from ..perception.checkpoint import load_checkpoint
     from .config import DQNConfig
     from .network import make_actor
+    from .train_env import perception_net
 
     checkpoint = Path(checkpoint)
     out = checkpoint.parent.parent
@@ -212,11 +213,10 @@ def checkpoint_policy(checkpoint: str | Path, dst: str | Path) -> Path:
         raise run_folder.RunFolderError(f"{checkpoint / 'state.pt'} is missing or unreadable")
     saved = run_folder.read_config(out)
     config, perception = DQNConfig(**saved["dqn"]), saved["perception"]
-    cnn = load_checkpoint(perception or run_folder.SHIPPED_PERCEPTION) if config.finetune_perception else None
-    actor = make_actor(config.hidden, cnn)
+    actor = make_actor(config.hidden, perception_net(perception) if config.finetune_perception else None)
     actor.load_state_dict(state["actor"])
     return run_folder.save_policy(out, actor, config, perception, run_folder.world_label(run_folder.read_worlds(out)),
-                                  path=Path(dst))
+                                  half=half, path=Path(dst))
 
 
 def load_tests(out: str | Path) -> list[dict]:
