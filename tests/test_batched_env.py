@@ -327,3 +327,25 @@ def test_bench_batched_smoke():
     row = json.loads(done.stdout)["worlds"]["straight_corridor"]["1"]
     assert row["pybullet"]["env_steps_per_s"] > 0 and row["batched"]["64"]["render_fps"] > 0
     assert row["ratio_at_64"]["env"] > 1 and "thread(s)" in done.stderr.splitlines()[-1]
+
+
+def test_expert_labels_are_the_numpy_experts():
+    """``expert=True``: every frame's ("info", "expert") is the teleop expert's command for the
+    pose, narrow gaps (the finer dead band) included."""
+    from torchrl_explore.batched.expert import _in_gap, expert_actions
+    from torchrl_explore.teleop import ExpertConfig
+
+    # a pool where 5 of 24 worlds have gaps under 1.05 m
+    env = BatchedCorridorEnv(["circular_corridor", "straight_corridor", "random", "random"], num_envs=128,
+                             start="route", jitter_yaw=0.6, random_pool=24, expert=True, seed=0)
+    assert "expert" not in BatchedCorridorEnv("straight_corridor").observation_spec["info"].keys()
+    td = env.reset()
+    td = env.rand_step(td)["next"]
+    pose, world = td["info", "pose"], td["info", "world"]
+    numpy_experts = [Expert(w) for w in env.worlds]
+    want = [numpy_experts[w].act(p.double().numpy()) for p, w in zip(pose, world.tolist())]
+    assert td["info", "expert"].tolist() == want
+    assert torch.equal(expert_actions(env.packed, world, pose), td["info", "expert"])
+    gaps = _in_gap(env.packed, world, td["info", "route_s"], ExpertConfig())
+    assert gaps.tolist() == [numpy_experts[w]._in_gap(p.double().numpy()) for p, w in zip(pose, world.tolist())]
+    assert 0 < int(gaps.sum()) < len(gaps) and len(set(want)) == 3  # both dead bands, all three commands

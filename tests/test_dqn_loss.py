@@ -76,3 +76,39 @@ def test_tuned_preset_has_target_network_and_double_dqn():
     config = preset("tuned")
     loss_module, updater = make_loss(make_actor(config.hidden), config)
     assert updater is not None and loss_module.double_dqn and loss_module.delay_value
+
+
+def test_expert_margin_loss_is_dqfds_and_pulls_the_greedy_command_to_the_experts():
+    from torchrl_explore.control.loss import EXPERT_KEY, EXPERT_MARGIN, expert_margin_loss
+
+    torch.manual_seed(0)
+    config = preset("tuned", expert_margin=1.0)
+    actor = make_actor(config.hidden)
+    loss_module, _ = make_loss(actor, config)
+    batch = _batch()
+    expert = torch.tensor([2, 0, 1, 2])
+    batch.set(EXPERT_KEY, expert)
+    net = actor.module[0].module
+
+    q = net(batch["features"]).detach()
+    by_hand = ((q + EXPERT_MARGIN * (torch.arange(3) != expert[:, None])).max(-1).values
+               - q.gather(-1, expert[:, None])[:, 0]).mean()
+    assert torch.allclose(expert_margin_loss(loss_module, batch), by_hand)
+    dqn_only = algorithm1_loss(loss_module, batch, config.replace(expert_margin=0.0))
+    assert torch.allclose(algorithm1_loss(loss_module, batch, config), dqn_only + by_hand)
+
+    # Gradient steps on the margin alone reach the online weights: the greedy commands become the expert's.
+    optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-3)
+    for _ in range(100):
+        optimizer.zero_grad()
+        expert_margin_loss(loss_module, batch).backward()
+        optimizer.step()
+    assert torch.equal(net(batch["features"]).argmax(-1), expert)
+    assert expert_margin_loss(loss_module, batch).item() == 0.0  # every lead now exceeds the margin
+
+
+def test_expert_margin_must_not_be_negative():
+    import pytest
+
+    with pytest.raises(ValueError, match="expert_margin must be >= 0"):
+        preset("tuned", expert_margin=-1.0)

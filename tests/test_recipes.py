@@ -75,6 +75,9 @@ def test_recipe_rejects_unknown_options(tmp_path):
     result = _run(RECIPES / "straight_corridor.py", "--set", 'env={"start": "nowhere"}', "--out", tmp_path / "x")
     assert result.returncode == 2 and "EnvConfig.start must be one of" in result.stderr
     assert not (tmp_path / "x").exists()  # nothing written for a bad command line
+    result = _run(RECIPES / "straight_corridor.py", "--set", "expert_margin=1.0", "--out", tmp_path / "x")
+    assert result.returncode == 2 and "expert_margin needs --backend batched" in result.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_bad_env_option_is_refused_by_the_config_itself():

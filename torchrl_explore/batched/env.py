@@ -16,6 +16,7 @@ from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
 from ..worlds.generate import random_world
 from . import motion, progress
+from .expert import expert_actions
 from .pack import pack_worlds
 from .render import DepthRaycaster
 
@@ -54,6 +55,7 @@ class BatchedCorridorEnv(EnvBase):
     | ("info", "laps")   | (N,)          | int64       | completed laps of a loop route                 |
     | ("info", "route_s") | (N,)         | metres      | arc-length position on the route               |
     | ("info", "world")  | (N,)          | int64       | index into :attr:`world_names`                 |
+    | ("info", "expert") | (N,)          | int64       | with ``expert=True``: the expert's command     |
 
     ## Rewards, Starting State, Episode End
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or the progress
@@ -81,7 +83,10 @@ class BatchedCorridorEnv(EnvBase):
     new one per episode. ``config`` / keyword :class:`EnvConfig` fields,
     ``camera`` as the pybullet env's. ``robot`` / ``sim`` must be the defaults unless
     ``response`` gives a command-response table measured for them
-    (:func:`~torchrl_explore.batched.calibrate.measure_command_response`).
+    (:func:`~torchrl_explore.batched.calibrate.measure_command_response`). ``expert=True`` adds
+    the privileged expert teleoperator's command for each robot's pose to the info
+    (:func:`~torchrl_explore.batched.expert.expert_actions`): labels for the trainer's
+    expert-margin loss, which the pybullet env does not give.
 
     Raises:
         ValueError: ``num_envs`` < 1, a device that does not exist, or robot / sim settings
@@ -101,6 +106,7 @@ class BatchedCorridorEnv(EnvBase):
         random_pool: int = 64,
         seed: int = 0,
         response=None,
+        expert: bool = False,
         **overrides,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -134,6 +140,7 @@ class BatchedCorridorEnv(EnvBase):
         self._response = torch.as_tensor(motion.COMMAND_RESPONSE if response is None else response,
                                          dtype=torch.float32, device=device)
         self.raycaster = DepthRaycaster(camera, device)
+        self.expert = expert
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(seed)
         self._make_specs(num_envs, len(self.worlds))
@@ -153,6 +160,7 @@ class BatchedCorridorEnv(EnvBase):
                 pose=vector(3), min_depth=vector(), cause=Categorical(len(CAUSES), shape=(n,), device=d),
                 distance=vector(), progress=vector(), laps=vector(dtype=torch.int64), route_s=vector(),
                 world=Categorical(worlds, shape=(n,), device=d), shape=(n,), device=d,
+                **({"expert": Categorical(3, shape=(n,), device=d)} if self.expert else {}),
             ),
             shape=(n,), device=d,
         )
@@ -264,8 +272,10 @@ class BatchedCorridorEnv(EnvBase):
         length, loop = self.packed.route_length[st["world"]], self.packed.loop[st["world"]]
         laps = torch.where(loop, torch.div(st["progress"].clamp(min=0), length, rounding_mode="floor"), 0).long()
         keys = ("pose", "min_depth", "cause", "distance", "progress", "route_s", "world")
-        return TensorDict({"laps": laps, **{k: st[k].clone() for k in keys}}, batch_size=self.batch_size,
-                          device=self.device)
+        info = {"laps": laps, **{k: st[k].clone() for k in keys}}
+        if self.expert:
+            info["expert"] = expert_actions(self.packed, st["world"], st["pose"])
+        return TensorDict(info, batch_size=self.batch_size, device=self.device)
 
     def _render(self, pose: torch.Tensor, world: torch.Tensor) -> torch.Tensor:
         return self.raycaster.render(pose, *self.packed.render_shapes(world))

@@ -76,6 +76,10 @@ class DQNConfig:
     starting from the perception checkpoint, instead of keeping them frozen. The replay buffer then
     holds preprocessed depth frames (the same size as the feature maps), and every gradient step
     runs the CNN on the batch: about 10x slower per iteration on a CPU."""
+    expert_margin: float = 0.0
+    """Weight of DQfD's large-margin loss towards the privileged expert teleoperator's command
+    (control/loss.py), added to the DQN loss; 0 = pure DQN. Needs the batched backend, whose env
+    labels every frame with the expert's command for the robot's pose."""
     env: dict = field(default_factory=dict)
     """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
 
@@ -89,6 +93,8 @@ class DQNConfig:
         for name in ("iterations", "batch_size", "buffer_size", "q_every", "test_every", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.expert_margin < 0:
+            raise ValueError(f"DQNConfig.expert_margin must be >= 0, got {self.expert_margin}")
         _check_env_options(self.env)
 
     def replace(self, **overrides: Any) -> "DQNConfig":

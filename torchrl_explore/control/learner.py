@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 
 from .config import DQNConfig
-from .loss import algorithm1_loss
+from .loss import EXPERT_KEY, algorithm1_loss
 
 
 class Learner:
@@ -27,14 +27,14 @@ class Learner:
     @property
     def in_keys(self) -> list:
         """What the loss reads of a transition: what the replay buffer needs to keep."""
-        return self.loss_module.in_keys
+        return [*self.loss_module.in_keys, *([EXPERT_KEY] if self.config.expert_margin else [])]
 
     @property
     def lr(self) -> float:
         return self.scheduler.get_last_lr()[0]
 
     def loss(self, batch: TensorDictBase) -> torch.Tensor:
-        """(y - Q(s, a))^2 with Algorithm 1's target y (control/loss.py)."""
+        """(y - Q(s, a))^2 with Algorithm 1's target y, plus the expert margin if the config has one (control/loss.py)."""
         return algorithm1_loss(self.loss_module, batch, self.config)
 
     def step(self, batch: TensorDictBase, loss: torch.Tensor) -> None:

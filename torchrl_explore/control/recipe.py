@@ -174,6 +174,9 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
             overrides["finetune_perception"] = True
         config = preset(args.preset, **overrides)
         worlds, seed, perception = world_specs(args.world), args.seed, args.perception
+    if config.expert_margin and scale.backend != "batched":
+        raise ValueError("expert_margin needs --backend batched: only the batched env labels its frames with the "
+                         "expert's command")
     # The logger creates the folder: only once every option is known to be good, and before the
     # run folder's files, so that an unavailable logger fails before anything is written.
     logger = make_logger(args.logger, out)

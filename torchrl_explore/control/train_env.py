@@ -36,6 +36,8 @@ class TrainEnv:
         envs: robots of the batched backend.
         seed: seeds the batched backend's pool of random worlds (the run's seed).
         random_pool: random worlds in that pool.
+        expert: the batched backend labels every frame with the expert's command (for the
+            config's ``expert_margin`` loss).
     """
 
     world: object
@@ -47,11 +49,12 @@ class TrainEnv:
     envs: int = 1
     seed: int = 0
     random_pool: int = 64
+    expert: bool = False
 
     def simulator(self) -> EnvBase:
         if self.backend == "batched":
             return BatchedCorridorEnv(self.world, num_envs=self.envs, device=self.device, seed=self.seed,
-                                      random_pool=self.random_pool, **self.overrides)
+                                      random_pool=self.random_pool, expert=self.expert, **self.overrides)
         return make_gym_env(self.world, device=self.device, **self.overrides)
 
     def transform(self):

@@ -1,0 +1,58 @@
+"""The expert teleoperator for N robots at once: the tensor form of :class:`~torchrl_explore.teleop.Expert`.
+
+Its command for every robot's pose is a label the batched env can hand out with each frame
+(``BatchedCorridorEnv(..., expert=True)``): the trainer's expert-margin loss pulls the Q-network
+towards it on the states the learner itself visits (DAgger's data, DQfD's loss). The rule is the
+numpy expert's: pure pursuit of the route point ``lookahead`` ahead, a dead band of ``dead_band``
+radians, ``tight_dead_band`` where the route within the lookahead passes closer than
+``tight_clearance`` to a wall or obstacle (tested, as there, at route points every 0.1 m; tests
+compare the two).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..commands import FORWARD, LEFT, RIGHT
+from ..teleop.expert import ExpertConfig
+from . import motion, progress
+from .pack import PackedWorlds
+
+#: Route points tested for a narrow gap are this far apart, metres (the numpy expert's grid).
+_GAP_STEP = 0.1
+
+
+def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor,
+                   config: ExpertConfig = ExpertConfig()) -> torch.Tensor:
+    """The expert's command (N,) int64 for poses (N, 3) in worlds ``index`` (N,): 0 left, 1 forward, 2 right.
+
+    ``config.label_noise`` is not applied: these are labels, not a driver's slips.
+    """
+    s = progress.project(packed, index, pose[:, :2])
+    target = progress.point_at(packed, index, s + config.lookahead)
+    err = torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2]
+    err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
+    band = torch.where(_in_gap(packed, index, s, config), config.tight_dead_band, config.dead_band)
+    return torch.where(err > band, LEFT, torch.where(err < -band, RIGHT, FORWARD))
+
+
+def _in_gap(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, config: ExpertConfig) -> torch.Tensor:
+    """Whether a narrow route point lies within ``lookahead`` behind or ahead of arc length ``s``
+    (N,): the numpy expert's test, on its grid of route points every 0.1 m from the route's start."""
+    length, loop = packed.route_length[index, None], packed.loop[index, None]
+    count = torch.ceil(length / _GAP_STEP)  # points of np.arange(0, length, 0.1)
+    reach = int(config.lookahead / _GAP_STEP) + 2
+    j = torch.floor(s / _GAP_STEP)[:, None] + torch.arange(-reach, reach + 1, device=s.device)
+    j = torch.where(loop, torch.remainder(j, count), j)
+    grid = j * _GAP_STEP
+    ahead = grid - s[:, None]
+    ahead = torch.where(loop, torch.remainder(ahead + length / 2, length) - length / 2, ahead)
+    near = (ahead.abs() <= config.lookahead) & (j >= 0) & (j < count)
+    n, k = j.shape
+    points = progress.point_at(packed, index.repeat_interleave(k), grid.flatten())[:, :2].view(n, k, 2)
+    return (near & (motion.clearance(packed, index, points) < config.tight_clearance)).any(-1)
+
+
+__all__ = ["expert_actions"]
