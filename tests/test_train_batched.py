@@ -68,3 +68,15 @@ def test_a_batched_run_on_cuda(tmp_path, perception):
             "--set", "learning_starts=64", "--set", "test_every=640", "--set", "test_max_steps=10"]
     assert load_recipe("circular_corridor").main(argv).iterations == 640
     assert torch.load(run / "policy.pt", weights_only=True)["control"]
+
+
+def test_the_expert_margin_trains_on_the_batched_experts_labels(tmp_path, perception):
+    """``expert_margin``: the env labels its frames, the replay keeps the labels, the loss reads
+    them and the run logs how often the robots' commands agreed with the expert's."""
+    run = tmp_path / "run"
+    result = train(preset("tuned", **TINY, expert_margin=1.0), "random", run, seed=0, perception=perception,
+                   scale=Scale(backend="batched", envs=8, random_pool=3))
+    assert result.iterations == 48
+    agreement = run_folder.read_metrics(run)["train/expert_agreement"]
+    assert agreement[0] == [8, 16, 24, 32, 40, 48] and all(0.0 <= v <= 1.0 for v in agreement[1])
+    assert 0.0 < sum(agreement[1]) < len(agreement[1])  # random actions agree now and then, not always

@@ -22,6 +22,7 @@ from .checkpointer import Checkpointer
 from .collection import WorkerError, iter_frames
 from .evaluator import Evaluator
 from .learner import Learner
+from .loss import EXPERT_KEY
 from .recipe import Run
 from .state import TrainState, passed
 
@@ -91,6 +92,8 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
                 buffer.extend(data.select(*learner.in_keys))  # the transitions, as the loss reads them
                 greedy.step(data.numel())
                 _track_episodes(state, data, log, it, simulators)
+                if EXPERT_KEY in data.keys(True):  # the expert-margin loss's labels: how often the robots agree
+                    log("train/expert_agreement", (data["action"] == data[EXPERT_KEY]).float().mean().item(), it)
             if len(buffer) >= max(config.learning_starts, config.batch_size):
                 losses = []
                 for _ in range(run.scale.updates_per_step):
