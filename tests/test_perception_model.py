@@ -185,3 +185,25 @@ def test_missing_checkpoint_and_missing_shipped_weights(tmp_path, monkeypatch):
     monkeypatch.setattr(ckpt, "SHIPPED_PERCEPTION", tmp_path / "data" / "perception.pt")
     with pytest.raises(FileNotFoundError, match="train-perception"):
         shipped_checkpoint()
+
+
+def test_subnormal_weights_are_flushed_on_save_and_on_load(tmp_path):
+    """Subnormal weights (Adam leaves some at ~1e-42) make CPU inference many times slower: a
+    checkpoint is written and read without them, and nothing else changes."""
+    torch.manual_seed(0)
+    net = PerceptionNet(TINY)
+    with torch.no_grad():
+        net.trunk[3].weight[0, 0] = 1e-42
+    weights = {k: v.clone() for k, v in net.state_dict().items()}
+    path = save_checkpoint(tmp_path / "p.pt", net)
+    saved = torch.load(path, weights_only=True)["state_dict"]
+    assert torch.all(saved["trunk.3.weight"][0, 0] == 0)
+    raw = torch.load(path, weights_only=True)  # a file written before the flush: read without them too
+    raw["state_dict"]["trunk.3.weight"][0, 0] = 1e-42
+    torch.save(raw, tmp_path / "old.pt")
+    loaded = load_checkpoint(tmp_path / "old.pt").state_dict()
+    tiny = torch.finfo(torch.float32).tiny
+    assert not any(((v != 0) & (v.abs() < tiny)).any() for v in loaded.values())
+    for k, v in weights.items():  # every normal weight as it was
+        keep = v.abs() >= tiny
+        assert torch.equal(loaded[k][keep], v[keep]) and torch.equal(saved[k][keep], v[keep])

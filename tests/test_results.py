@@ -170,3 +170,17 @@ def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path
     err = capsys.readouterr().err
     assert "circular_coridor does not exist, and it is not the name of a shipped policy (circular_corridor," in err
     assert cli_main(["evaluate", "--policy", "runs/circular_corridor"]) == 2  # a path is never taken for a name
+
+
+def test_a_policys_subnormal_control_weights_load_as_zero(tmp_path):
+    """As perception checkpoints: a subnormal weight would make every Q-value slow to compute."""
+    torch.manual_seed(0)
+    actor = make_actor((8, 8, 8))
+    net = actor.module[0].module
+    with torch.no_grad():
+        net.mlp[0].weight[0, :5] = 1e-42
+    perception = save_checkpoint(tmp_path / "perception.pt", PerceptionNet())
+    path = run_folder.save_policy(tmp_path, actor, preset("tuned"), perception, "straight_corridor")
+    loaded = run_folder.load_policy(path)[1].module[0].module
+    assert torch.all(loaded.mlp[0].weight[0, :5] == 0)
+    assert torch.equal(loaded.mlp[0].weight[1:], net.mlp[0].weight[1:])

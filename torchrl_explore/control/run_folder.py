@@ -22,6 +22,7 @@ from .. import __version__
 from ..fileio import atomic_path, write_text
 from ..perception.checkpoint import (
     SHIPPED_PERCEPTION, checkpoint_payload, load_failure_reason, model_from_checkpoint, read_checkpoint,
+    without_subnormals,
 )
 from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
@@ -157,7 +158,7 @@ def _policy_from_payload(payload: dict, path: Path):
     actor = make_actor(tuple(payload["hidden"]))
     net: ControlNet = control_net(actor)
     try:
-        net.load_state_dict({k: v.float() for k, v in payload["control"].items()})
+        net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))
     except RuntimeError as e:
         raise RunFolderError(f"{path}: control weights do not fit hidden sizes {payload['hidden']}: "
                              f"{str(e).splitlines()[0][:200]}") from e

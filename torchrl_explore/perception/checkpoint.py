@@ -55,13 +55,28 @@ def save_checkpoint(path: str | os.PathLike, model: PerceptionNet, info: dict | 
     return Path(path)
 
 
+def without_subnormals(state_dict: dict) -> dict:
+    """``state_dict`` with every subnormal float weight (0 < |w| < the smallest normal float) set to 0.
+
+    Adam leaves some weights of filters that stopped learning at ~1e-42; a CPU computes with such
+    numbers in microcode, and one perception CNN trained here ran 24x slower (56 ms a frame instead
+    of 2.4) for 2% of its weights being subnormal. Zero changes no output beyond 1e-38.
+    """
+    def flush(v):
+        if not (isinstance(v, torch.Tensor) and v.is_floating_point()):
+            return v
+        return torch.where(v.abs() < torch.finfo(v.dtype).tiny, torch.zeros_like(v), v)
+
+    return {k: flush(v) for k, v in state_dict.items()}
+
+
 def checkpoint_payload(model: PerceptionNet, info: dict | None = None) -> dict:
     """The dict a checkpoint file holds (policy files embed it too); see :func:`save_checkpoint`."""
     return {
         "format": FORMAT,
         "version": VERSION,
         "config": model.config.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "state_dict": without_subnormals({k: v.detach().cpu() for k, v in model.state_dict().items()}),
         "info": {"torch": str(torch.__version__), **(info or {})},
     }
 
@@ -157,7 +172,7 @@ def model_from_checkpoint(checkpoint: dict, path: str | os.PathLike) -> Percepti
         raise CheckpointError(
             f"{path}: weights do not match the architecture {config}: " + "; ".join(problems)
         )
-    model.load_state_dict(state_dict)
+    model.load_state_dict(without_subnormals(state_dict))  # files written before saving flushed them
     return model.eval()
 
 
