@@ -58,9 +58,9 @@ def save_checkpoint(path: str | os.PathLike, model: PerceptionNet, info: dict | 
 def without_subnormals(state_dict: dict) -> dict:
     """``state_dict`` with every subnormal float weight (0 < |w| < the smallest normal float) set to 0.
 
-    Adam leaves some weights of filters that stopped learning at ~1e-42; a CPU computes with such
-    numbers in microcode, and one perception CNN trained here ran 24x slower (56 ms a frame instead
-    of 2.4) for 2% of its weights being subnormal. Zero changes no output beyond 1e-38.
+    Adam leaves some weights of filters that stopped learning near 1e-42; a CPU computes with such
+    numbers in microcode, many times slower (README, Perception CNN). Zero changes no output by
+    more than 1e-38.
     """
     def flush(v):
         if not (isinstance(v, torch.Tensor) and v.is_floating_point()):
