@@ -38,8 +38,9 @@ def test_a_batched_run_trains_k_steps_per_batch_and_resumes(tmp_path, perception
     assert (run / "checkpoints" / "latest").read_text() == "it_000048"
     layout = json.loads((run / "config.json").read_text())["layout"]
     assert (layout["backend"], layout["envs"], layout["updates_per_batch"]) == ("batched", 8, 3)
-    # one resume to a total that is not a multiple of the batch: it stops at exactly that frame
-    assert train(None, None, run, resume=True, iterations=60, scale=BATCHED).iterations == 60
+    # one resume to a total that is not a multiple of the batch: it stops at exactly that frame; the
+    # layout (batched, 8 robots) comes from config.json, as none is given
+    assert train(None, None, run, resume=True, iterations=60).iterations == 60
     assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [56, 60]
 
 

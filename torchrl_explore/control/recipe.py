@@ -99,7 +99,9 @@ def build_parser(world: str, default_preset: str, description: str, **defaults) 
                         help="training iterations: env frames of all workers together, one gradient step each "
                              "(default: the preset's)")
     parser.add_argument("--out", help=f"run folder (default: runs/{world}-<preset>-seed<seed>)")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
+    parser.add_argument("--resume", metavar="RUN_DIR",
+                        help="continue the run in RUN_DIR from its last checkpoint, with its config, worlds, seed "
+                             "and layout (--backend, --envs, --workers, ...: those given override it)")
     parser.add_argument("--world", nargs="+", default=[world], metavar="WORLD",
                         help=f"built-in world, world file or 'random'; several: one drawn per episode "
                              f"(default: {world})")
@@ -153,6 +155,8 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     """
     parser = build_parser(world, default_preset, description, **defaults)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.resume:
+        _keep_layout(args, parser, run_folder.read_config(Path(args.resume)).get("layout") or {})
     scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch,
                   args.random_pool)
     _check_device(args.device)
@@ -186,6 +190,14 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
                perception=str(perception) if perception is not None else None, resumed=bool(args.resume),
                device=args.device, threads=args.threads, scale=scale, log=MetricLog(logger),
                progress=not args.no_progress, plots=not args.no_plots, logger=args.logger)
+
+
+def _keep_layout(args, parser, layout: dict) -> None:
+    """A resumed run keeps the layout its config.json records (backend, robots, workers, ...),
+    except where the command line gives an option a value other than its default."""
+    for name, value in layout.items():
+        if hasattr(args, name) and getattr(args, name) == parser.get_default(name):
+            setattr(args, name, value)
 
 
 def _check_device(device: str) -> None:
