@@ -81,3 +81,6 @@ def test_the_expert_margin_trains_on_the_batched_experts_labels(tmp_path, percep
     agreement = run_folder.read_metrics(run)["train/expert_agreement"]
     assert agreement[0] == [8, 16, 24, 32, 40, 48] and all(0.0 <= v <= 1.0 for v in agreement[1])
     assert 0.0 < sum(agreement[1]) < len(agreement[1])  # random actions agree now and then, not always
+    # the labels are in the replay checkpoint: a resume trains on them again
+    assert train(None, None, run, resume=True, iterations=64).iterations == 64
+    assert run_folder.read_metrics(run)["train/expert_agreement"][0][-2:] == [56, 64]
