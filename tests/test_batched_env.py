@@ -332,6 +332,7 @@ def test_bench_batched_smoke():
 def test_expert_labels_are_the_numpy_experts():
     """``expert=True``: every frame's ("info", "expert") is the teleop expert's command for the
     pose, narrow gaps (the finer dead band) included."""
+    from torchrl_explore.batched import progress
     from torchrl_explore.batched.expert import _in_gap, expert_actions
     from torchrl_explore.teleop import ExpertConfig
 
@@ -345,7 +346,9 @@ def test_expert_labels_are_the_numpy_experts():
     numpy_experts = [Expert(w) for w in env.worlds]
     want = [numpy_experts[w].act(p.double().numpy()) for p, w in zip(pose, world.tolist())]
     assert td["info", "expert"].tolist() == want
-    assert torch.equal(expert_actions(env.packed, world, pose), td["info", "expert"])
-    gaps = _in_gap(env.packed, world, td["info", "route_s"], ExpertConfig())
+    s = td["info", "route_s"]
+    assert torch.equal(s, progress.project(env.packed, world, pose[:, :2]))  # what the env hands expert_actions
+    assert torch.equal(expert_actions(env.packed, world, pose, s), td["info", "expert"])
+    gaps = _in_gap(env.packed, world, s, ExpertConfig())
     assert gaps.tolist() == [numpy_experts[w]._in_gap(p.double().numpy()) for p, w in zip(pose, world.tolist())]
     assert 0 < int(gaps.sum()) < len(gaps) and len(set(want)) == 3  # both dead bands, all three commands

@@ -274,7 +274,7 @@ class BatchedCorridorEnv(EnvBase):
         keys = ("pose", "min_depth", "cause", "distance", "progress", "route_s", "world")
         info = {"laps": laps, **{k: st[k].clone() for k in keys}}
         if self.expert:
-            info["expert"] = expert_actions(self.packed, st["world"], st["pose"])
+            info["expert"] = expert_actions(self.packed, st["world"], st["pose"], st["route_s"])
         return TensorDict(info, batch_size=self.batch_size, device=self.device)
 
     def _render(self, pose: torch.Tensor, world: torch.Tensor) -> torch.Tensor:

@@ -24,13 +24,13 @@ from .pack import PackedWorlds
 _GAP_STEP = 0.1
 
 
-def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor,
+def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor, s: torch.Tensor,
                    config: ExpertConfig = ExpertConfig()) -> torch.Tensor:
     """The expert's command (N,) int64 for poses (N, 3) in worlds ``index`` (N,): 0 left, 1 forward, 2 right.
 
-    ``config.label_noise`` is not applied: these are labels, not a driver's slips.
+    ``s`` (N,) is each pose's arc length on its route (:func:`~.progress.project`; the env keeps it
+    as ``route_s``). ``config.label_noise`` is not applied: these are labels, not a driver's slips.
     """
-    s = progress.project(packed, index, pose[:, :2])
     target = progress.point_at(packed, index, s + config.lookahead)
     err = torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2]
     err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
@@ -41,17 +41,15 @@ def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor
 def _in_gap(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, config: ExpertConfig) -> torch.Tensor:
     """Whether a narrow route point lies within ``lookahead`` behind or ahead of arc length ``s``
     (N,): the numpy expert's test, on its grid of route points every 0.1 m from the route's start."""
-    length, loop = packed.route_length[index, None], packed.loop[index, None]
-    count = torch.ceil(length / _GAP_STEP)  # points of np.arange(0, length, 0.1)
+    count = torch.ceil(packed.route_length[index, None] / _GAP_STEP)  # points of np.arange(0, length, 0.1)
     reach = int(config.lookahead / _GAP_STEP) + 2
     j = torch.floor(s / _GAP_STEP)[:, None] + torch.arange(-reach, reach + 1, device=s.device)
-    j = torch.where(loop, torch.remainder(j, count), j)
-    grid = j * _GAP_STEP
-    ahead = grid - s[:, None]
-    ahead = torch.where(loop, torch.remainder(ahead + length / 2, length) - length / 2, ahead)
-    near = (ahead.abs() <= config.lookahead) & (j >= 0) & (j < count)
+    j = torch.where(packed.loop[index, None], torch.remainder(j, count), j)
     n, k = j.shape
-    points = progress.point_at(packed, index.repeat_interleave(k), grid.flatten())[:, :2].view(n, k, 2)
+    grid, each = (j * _GAP_STEP).flatten(), index.repeat_interleave(k)
+    ahead = progress.advance(packed, each, s.repeat_interleave(k), grid).view(n, k)
+    near = (ahead.abs() <= config.lookahead) & (j >= 0) & (j < count)
+    points = progress.point_at(packed, each, grid)[:, :2].view(n, k, 2)
     return (near & (motion.clearance(packed, index, points) < config.tight_clearance)).any(-1)
 
 

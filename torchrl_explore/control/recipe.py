@@ -155,14 +155,14 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     """
     parser = build_parser(world, default_preset, description, **defaults)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    if args.resume:
-        _keep_layout(args, parser, run_folder.read_config(Path(args.resume)).get("layout") or {})
+    saved = run_folder.read_config(Path(args.resume)) if args.resume else None
+    if saved is not None:
+        _keep_layout(args, parser, saved.get("layout") or {})
     scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch,
                   args.random_pool)
     _check_device(args.device)
-    if args.resume:
+    if saved is not None:
         out = Path(args.resume)
-        saved = run_folder.read_config(out)
         config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
         if args.iterations is not None:
             config = config.replace(iterations=args.iterations)

@@ -92,7 +92,7 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
                 buffer.extend(data.select(*learner.in_keys))  # the transitions, as the loss reads them
                 greedy.step(data.numel())
                 _track_episodes(state, data, log, it, simulators)
-                if EXPERT_KEY in data.keys(True):  # the expert-margin loss's labels: how often the robots agree
+                if config.expert_margin:  # the env labels its frames for this loss: how often the robots agree
                     log("train/expert_agreement", (data["action"] == data[EXPERT_KEY]).float().mean().item(), it)
             if len(buffer) >= max(config.learning_starts, config.batch_size):
                 losses = []
