@@ -186,3 +186,57 @@ def test_a_batch_of_random_worlds_renders_each_world_as_alone():
                                        *packed.render_shapes(which))
     for i, world in enumerate(worlds):
         assert np.array_equal(together[i].numpy(), batched_frames(world, [poses[i]])[0])
+
+
+def _poses_around_shapes(world, rng, per_shape: int):
+    """Poses aimed so that each shape's centre lies about at the field of view's edge (just inside
+    or outside), from beside it to beyond ``max_range``; and poses anywhere, inside shapes too."""
+    from torchrl_explore.batched.pack import pack_worlds
+
+    packed, camera = pack_worlds([world]), CameraConfig()
+    centres = torch.cat([packed.rect_center[0][packed.rect_valid[0]], packed.cyl_center[0][packed.cyl_valid[0]]]).numpy()
+    edge = np.radians(camera.horizontal_fov_deg) / 2
+    poses = []
+    for centre in centres:
+        for _ in range(per_shape):
+            bearing, distance = rng.uniform(-np.pi, np.pi), rng.uniform(0.1, camera.max_range + 1.5)
+            x, y = centre - distance * np.array([np.cos(bearing), np.sin(bearing)])
+            yaw = bearing + rng.choice([-1, 1]) * (edge + rng.uniform(-0.15, 0.15))
+            poses.append((float(x), float(y), float(yaw)))
+    lo, hi = centres.min(0) - 1, centres.max(0) + 1
+    poses += [(*map(float, rng.uniform(lo, hi)), float(rng.uniform(-np.pi, np.pi))) for _ in range(32)]
+    return poses
+
+
+def test_leaving_out_shapes_out_of_view_changes_no_pixel(monkeypatch):
+    """Each camera draws only the shapes in its view (``DepthRaycaster._in_view``); drawing every
+    shape gives the same frames to the bit, in every world (low boxes and walls, low and tall
+    cylinders, random worlds, and those in one padded batch), at poses next to shapes, with
+    shapes at the field of view's edge and about ``max_range`` away; and a fair share of the
+    shapes is left out."""
+    from torchrl_explore.batched.pack import pack_worlds
+
+    rng, raycaster, kept = np.random.default_rng(8), DepthRaycaster(), []
+    in_view = DepthRaycaster._in_view
+
+    def counted(self, *args):
+        keep = in_view(self, *args)
+        kept.append((int(keep.sum()), keep.numel()))
+        return keep
+
+    def every(self, center, *args):
+        return torch.ones(center.shape[:2], dtype=torch.bool)
+
+    worlds = sweep_worlds(random_count=4)
+    for batch in [[world] for world in worlds] + [worlds[-4:]]:
+        poses, which = [], []
+        for i, world in enumerate(batch):
+            poses += sample_poses(world, 32, rng, offset=1.2, min_clearance=0.0) + _poses_around_shapes(world, rng, 6)
+            which += [i] * (len(poses) - len(which))
+        pose, shapes = torch.tensor(poses, dtype=torch.float32), pack_worlds(batch).render_shapes(torch.tensor(which))
+        monkeypatch.setattr(DepthRaycaster, "_in_view", counted)
+        culled = raycaster.render(pose, *shapes)
+        monkeypatch.setattr(DepthRaycaster, "_in_view", every)
+        assert torch.equal(culled, raycaster.render(pose, *shapes)), [world.name for world in batch]
+    kept, shapes = np.sum(kept, 0)
+    assert kept < 0.6 * shapes, (kept, shapes)

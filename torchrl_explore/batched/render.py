@@ -14,9 +14,15 @@ samples integer screen positions and flips the image vertically), so the frames 
 pybullet env's pixel for pixel, not only on average.
 
 Every step is a tensor operation over all N cameras, W columns and S shapes (or N x W x H
-pixels); the only Python loops run over the few shapes a column can see at once. Boxes cover a
-run of rows per column, painted through a lookup table of row masks; the columns that see a
-solid whose sides lean (pybullet's cylinders) are gathered and traced row by row.
+pixels); the only Python loops run over the few shapes a column can see at once. S is not the
+world's count but the most any camera keeps: first each camera keeps only the shapes whose
+bounding box overlaps its view (the triangle between the outer columns' rays out to
+``max_range``, with a centimetre to spare). That is conservative: a shape outside it meets no
+ray, or only beyond ``max_range``, where it reads no nearer than every pixel already does (the floor
+and the empty view are clamped there), so the frames are the same to the bit and the cost grows
+with the shapes in view rather than the world's. Boxes cover a run of rows per column, painted
+through a lookup table of row masks; the columns that see a solid whose sides lean (pybullet's
+cylinders) are gathered and traced row by row.
 """
 
 from __future__ import annotations
@@ -35,6 +41,11 @@ from ..sim.config import CameraConfig
 SPARSE = 0.3
 
 
+#: How far (m) outside the view a shape may reach and still be drawn: far above the float32
+#: rounding of the per-column intersections, so the view test never drops a shape a column meets.
+VIEW_SLACK = 0.01
+
+
 class Boxes(NamedTuple):
     """N x S upright boxes (walls, box obstacles): rectangles extruded from the floor."""
 
@@ -43,6 +54,10 @@ class Boxes(NamedTuple):
     axis: torch.Tensor  #: (N, S, 2) (cos, sin) of the box's yaw
     height: torch.Tensor  #: (N, S) metres
     valid: torch.Tensor  #: (N, S) bool: False for padding
+
+    def bounds(self):
+        """Centre, half extents and axis of a box around each shape (itself), for the view test."""
+        return self.center, self.half, self.axis
 
 
 class Solids(NamedTuple):
@@ -64,6 +79,12 @@ class Solids(NamedTuple):
     valid: torch.Tensor  #: (N, S) bool: False for padding
     center: torch.Tensor  #: (N, S, 2) centre of a circle around both outlines
     radius: torch.Tensor  #: (N, S) its radius
+
+    def bounds(self):
+        """Centre, half extents and axis of a box around each shape (the square around its
+        circle), for the view test."""
+        one = torch.ones_like(self.radius)
+        return self.center, torch.stack([self.radius, self.radius], -1), torch.stack([one, 0 * one], -1)
 
 
 class DepthRaycaster:
@@ -94,6 +115,11 @@ class DepthRaycaster:
         floor = torch.where(self.slope < 0, -camera.mount_height / self.slope, torch.full_like(self.slope, math.inf))
         #: what each row sees with nothing in the way: the floor, clamped, or nothing (max range)
         self.background = floor.clamp(max=camera.max_range)
+        r, cos, sin = camera.max_range, 1 / math.hypot(1, self.tan_h), self.tan_h / math.hypot(1, self.tan_h)
+        #: the view's triangle (see :meth:`_in_view`): its corners and the normals of its edges
+        #: (forward, out of either side), in the camera's (forward, left) frame
+        self._view_corners = torch.tensor([[0.0, 0.0], [r, r * self.tan_h], [r, -r * self.tan_h]], device=device)
+        self._view_edges = torch.tensor([[1.0, 0.0], [-sin, cos], [-sin, -cos]], device=device)
         # Row masks as lookup tables (0 on the rows a run covers, inf elsewhere): one table of every
         # run while it is small (7 MB at 120 rows), else "from row lo" plus "up to row hi".
         bound = torch.arange(-1, h + 1, device=device)[:, None]
@@ -115,6 +141,8 @@ class DepthRaycaster:
         eye = self.eye(pose)
         fwd = torch.stack([torch.cos(pose[:, 2]), torch.sin(pose[:, 2])], -1)
         left = torch.stack([-fwd[:, 1], fwd[:, 0]], -1)
+        culled = self._cull([boxes] if solids is None else [boxes, solids], eye, fwd, left)
+        boxes, solids = culled[0], culled[1] if solids is not None else None
         parts = [_box_hits(boxes, eye, fwd, left, self.lateral)]
         planes = None  # per column and solid: the side planes that bound it, traced row by row
         if solids is not None and solids.valid.shape[1] > 0:
@@ -154,6 +182,39 @@ class DepthRaycaster:
             depth = torch.nn.functional.avg_pool2d(depth[:, None], cam.native_downsample)[:, 0]
         return depth
 
+    def _cull(self, shapes: list, eye, fwd, left) -> list:
+        """Of each set of shapes (:class:`Boxes`, :class:`Solids`), only those that each camera
+        can see (:meth:`_in_view`), moved to the front of their rows in their order and padded to
+        the most any camera sees: the per-column work then grows with the shapes in view, not
+        with the world."""
+        bounds = (torch.cat(b, 1) for b in zip(*(s.bounds() for s in shapes)))
+        keep = torch.cat([s.valid for s in shapes], 1) & self._in_view(*bounds, eye, fwd, left)
+        keep = keep.split([s.valid.shape[1] for s in shapes], 1)
+        sizes = torch.stack([k.sum(1).amax() for k in keep]).tolist()  # the one host sync
+        # where some camera sees every slot, nothing is saved: the shapes stay as they are
+        return [s if size == k.shape[1] else _compact(s, k, size) for s, k, size in zip(shapes, keep, sizes)]
+
+    def _in_view(self, center, half, axis, eye, fwd, left) -> torch.Tensor:
+        """Whether each box (N, S) overlaps its camera's view: the triangle from the eye between
+        the outer columns' rays out to ``max_range`` planar depth.
+
+        A box outside it meets no column's ray, or only beyond ``max_range``, where it cannot
+        change a pixel: every pixel reads at most ``max_range`` (the floor and the empty view are
+        clamped), a shape there no less, and each pixel keeps the nearest reading. Nor can it
+        hide a shape that would show (one it hides is farther still). The test is the
+        separating-axis one (the triangle's three edge normals, the box's two axes), exact but
+        for ``VIEW_SLACK``.
+        """
+        frame = torch.stack([fwd, left], 1)[:, None]  # (N, 1, 2, 2): world -> (forward, left)
+        c = (frame @ (center - eye[:, None])[..., None])[..., 0]
+        axes = torch.stack([axis, torch.stack([-axis[..., 1], axis[..., 0]], -1)], -1)
+        sides = frame @ axes  # (N, S, 2, 2): the box's axes (columns) in the camera's frame
+        normals = torch.cat([self._view_edges.expand(*c.shape[:2], 3, 2), sides.transpose(-1, -2)], -2)  # (N, S, 5, 2)
+        span = normals @ self._view_corners.T  # (N, S, 5, 3): the triangle's corners on each axis
+        mid = (normals @ c[..., None])[..., 0]
+        reach = ((normals @ sides).abs() * half[..., None, :]).sum(-1)  # the box's half width on each axis
+        return ((mid - reach <= span.amax(-1) + VIEW_SLACK) & (mid + reach >= span.amin(-1) - VIEW_SLACK)).all(-1)
+
     def _runs(self, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
         """(..., H) float: 0 on the rows ``lo`` to ``hi`` (in [-1, H]), inf elsewhere."""
         rows = self.rows.shape[0]
@@ -173,6 +234,14 @@ class DepthRaycaster:
         lo = torch.where(shown, lo, limit).clamp(-1, limit)  # an empty slot paints nothing
         hi = torch.where(shown, hi, -1.0).clamp(-1, limit)
         return lo.long(), hi.long()
+
+
+def _compact(shapes, keep: torch.Tensor, size: int):
+    """The shapes ``keep`` (N, S) marks, first in each row in their order (ties between equally
+    near shapes still go to the lower index), padded to ``size`` with invalid ones."""
+    order = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices[:, :size]
+    rows = torch.arange(keep.shape[0], device=keep.device)[:, None]
+    return type(shapes)(*(field[rows, order] for field in shapes._replace(valid=keep)))
 
 
 def _box_hits(g: Boxes, eye, fwd, left, lateral):
