@@ -189,3 +189,24 @@ def test_bench_scale_reports_each_layout_against_one_process():
     assert pool["env_speedup_vs_1_median"] == pool["env_speedup_vs_1"][0] == pool["env_speedup_vs_1_range"][0]
     assert pool["cpu_ms_per_frame"]["workers"] > 0 and pool["peak_rss_mb"]["largest_worker"] > 0
     assert single["peak_rss_mb"]["largest_worker"] is None
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "batched"])
+def test_in_process_collector_acts_with_the_learners_own_module(perception, backend):
+    """No weights are pushed to the in-process collector (only Ray's get them): it must act with
+    the very module the learner updates."""
+    from torchrl_explore.control.collection import make_collector
+    from torchrl_explore.control.network import make_actor, make_exploration_policy
+    from torchrl_explore.control.train_env import TrainEnv
+
+    config = preset("paper", **TINY)
+    actor = make_actor(config.hidden)
+    policy, _ = make_exploration_policy(actor, config)
+    scale = Scale(backend=backend, envs=2 if backend == "batched" else 1)
+    make_env = TrainEnv("straight_corridor", perception, config.env, backend=backend, envs=scale.envs)
+    collector = make_collector(make_env, policy, scale, env=make_env(), seed=0, init_random_frames=0, device="cpu")
+    try:
+        acting = {p.data_ptr() for p in collector.policy.parameters()}
+        assert acting and acting == {p.data_ptr() for p in actor.parameters()}
+    finally:
+        collector.shutdown()

@@ -303,8 +303,9 @@ def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Itera
     time (batch size ``[1]``, so that each gets its gradient step), with the batched backend one
     frame of every robot (batch size ``[envs]``).
 
-    The policy's weights are pushed to remote copies before each new batch is collected. A
-    dead or failing worker becomes one :class:`WorkerError` naming it (a Ray collector by its
+    With Ray the policy's weights are pushed to the remote copies before each new batch is
+    collected; the other layouts act with the learner's own module, so there is nothing to send.
+    A dead or failing worker becomes one :class:`WorkerError` naming it (a Ray collector by its
     index, actor, process and node: a lost machine is named).
     """
     batches = iter(collector)
@@ -317,14 +318,15 @@ def iter_frames(collector: BaseCollector | PoolCollector, scale: Scale) -> Itera
             raise WorkerError(_describe_ray_failure(e, collector)) from e
         data = data.reshape(-1)
         simulators = data.pop("env_index").tolist() if "env_index" in data.keys() else list(range(data.numel()))
-        if scale.backend == "batched":
+        if scale.backend == "batched" or data.numel() == 1:
             yield simulators, data
         else:
             yield from (([sim], frame) for sim, frame in zip(simulators, data.split(1)))
-        try:
-            collector.update_policy_weights_()
-        except _ray_failures() as e:
-            raise WorkerError(_describe_ray_failure(e, collector)) from e
+        if scale.ray is not None:
+            try:
+                collector.update_policy_weights_()
+            except _ray_failures() as e:
+                raise WorkerError(_describe_ray_failure(e, collector)) from e
 
 
 @functools.cache

@@ -11,9 +11,11 @@ import copy
 import math
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 
 from ..perception.model import PerceptionNet
@@ -94,7 +96,34 @@ def finetuned_perception(actor: QValueActor) -> PerceptionNet | None:
     return net.perception if isinstance(net, EndToEndNet) else None
 
 
-def make_exploration_policy(actor: QValueActor, config: DQNConfig) -> tuple[TensorDictSequential, EGreedyModule]:
+class EGreedyPolicy(TensorDictSequential):
+    """``TensorDictSequential(actor, greedy)``, with TorchRL's ``EGreedyModule`` as ``greedy``,
+    that skips the actor when every frame of the batch is to act at random.
+
+    Early in a run nearly every action is random (epsilon starts at 1), and the actor's pass over
+    one frame reads every weight of the first layer (4.9 MB) for a choice that is thrown away. So
+    before the actor runs, the coins that ``greedy`` is about to draw are peeked at (CPU random
+    state forked, so ``greedy`` then draws the same ones): the actions, and the run, are those of
+    the plain sequence. Skipped frames get NaN Q-values (the keys stay the same every call; no
+    training code reads the collected Q-values). On another device the actor always runs: peeking
+    would cost a host sync there, and batches of many robots rarely act all at random.
+    """
+
+    def forward(self, tensordict: TensorDictBase, *args, **kwargs) -> TensorDictBase:
+        actor, greedy = self.module
+        if exploration_type() in (ExplorationType.RANDOM, None) and greedy.eps.device.type == "cpu":
+            with torch.random.fork_rng(devices=[]):
+                all_random = bool((torch.rand(tensordict.shape) < greedy.eps).all())
+            if all_random:
+                shape = tensordict.shape
+                tensordict.set("action", action_spec().zero(shape))
+                tensordict.set("action_value", torch.full((*shape, N_ACTIONS), math.nan))
+                tensordict.set("chosen_action_value", torch.full((*shape, 1), math.nan))
+                return greedy(tensordict)
+        return super().forward(tensordict, *args, **kwargs)
+
+
+def make_exploration_policy(actor: QValueActor, config: DQNConfig) -> tuple[EGreedyPolicy, EGreedyModule]:
     """The actor followed by annealed epsilon-greedy; call ``greedy.step(n)`` as training advances.
 
     Epsilon-greedy acts only under ``ExplorationType.RANDOM`` (the collector's default); evaluation
@@ -102,4 +131,4 @@ def make_exploration_policy(actor: QValueActor, config: DQNConfig) -> tuple[Tens
     """
     greedy = EGreedyModule(action_spec(), eps_init=float(config.eps_init), eps_end=float(config.eps_end),
                            annealing_num_steps=config.eps_steps)
-    return TensorDictSequential(actor, greedy), greedy
+    return EGreedyPolicy(actor, greedy), greedy
