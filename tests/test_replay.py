@@ -91,3 +91,42 @@ def test_tensor_prioritized_sampler_follows_priorities_and_round_trips():
     restored = TensorPrioritizedSampler(100, alpha=1.0, beta=0.4)
     restored.load_state_dict(torch.load(blob, weights_only=True))
     assert torch.equal(restored._sum_tree.values, sampler._sum_tree.values)
+
+
+def test_a_delta_is_written_and_read_a_few_transitions_at_a_time(tmp_path, monkeypatch):
+    """A checkpoint holds one piece of DELTA_FRAMES transitions in memory at a time, not a copy of
+    the whole buffer: its delta is several files, and they rebuild the same buffer."""
+    from torchrl_explore.control import replay_checkpoint
+
+    monkeypatch.setattr(replay_checkpoint, "DELTA_FRAMES", 16)
+    live, deltas = _buffer(), ReplayDeltas(tmp_path)
+    for i in range(70):
+        _write(live, i)
+    record = deltas.save(live, None)  # writes 20..69 are live
+    assert record["deltas"] == ["delta_0000020_0000036.pt", "delta_0000036_0000052.pt", "delta_0000052_0000068.pt",
+                                "delta_0000068_0000070.pt"]
+    for i in range(70, 75):
+        _write(live, i)
+    record = deltas.save(live, record)  # writes 25..74 live: the first file's 20..24 are skipped
+    assert record["deltas"][0] == "delta_0000020_0000036.pt" and record["deltas"][-1] == "delta_0000070_0000075.pt"
+    loaded = []
+    real_load = torch.load
+    monkeypatch.setattr(torch, "load", lambda *a, **k: loaded.append(a[0]) or real_load(*a, **k))
+    rebuilt = _buffer()
+    deltas.load(rebuilt, record)
+    assert len(loaded) == len(record["deltas"])
+    slots = torch.arange(50)
+    assert torch.equal(rebuilt.storage[slots]["x"], live.storage[slots]["x"])
+    assert rebuilt.writer.state_dict() == live.writer.state_dict()
+
+
+def test_a_record_whose_deltas_do_not_cover_the_buffer_is_a_clear_error(tmp_path):
+    buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
+    for i in range(30):
+        _write(buffer, i)
+    first = deltas.save(buffer, None)
+    for i in range(30, 40):
+        _write(buffer, i)
+    record = deltas.save(buffer, first)
+    with pytest.raises(ValueError, match="covers .* of the 40 transitions"):
+        deltas.load(_buffer(), {**record, "deltas": record["deltas"][1:]})

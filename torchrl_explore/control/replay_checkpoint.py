@@ -10,6 +10,10 @@ restore replays them into the same slots (same cursor, same write count) the buf
 Which deltas a checkpoint needs is worked out from the previous checkpoint's record, never from
 the files in the folder: a run killed after writing a delta but before naming its checkpoint
 leaves that delta behind, and it must not be mistaken for part of the buffer later.
+
+A delta is written, and read back, :data:`DELTA_FRAMES` transitions at a time (one file each):
+a checkpoint then needs memory for one such piece beside the buffer, not a copy of the whole
+buffer (40,000 frames of feature maps are 6 GB).
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ from tensordict import TensorDict, TensorDictBase
 
 from ..compat import restore_writer_position
 from ..fileio import atomic_path, remove_temporaries
+
+#: Transitions per delta file (about 300 MB of two 64x15x20 feature maps each).
+DELTA_FRAMES = 2048
 
 
 class ReplayDeltas:
@@ -42,10 +49,10 @@ class ReplayDeltas:
         since = previous["write_count"] if previous else 0
         start = max(since, end - capacity)
         needed = [name for name in (previous["deltas"] if previous else []) if _span(name)[1] > end - capacity]
-        if end > start:
-            slots = torch.arange(start, end) % capacity
-            data: TensorDictBase = buffer.storage[slots]
-            name = f"delta_{start:07d}_{end:07d}.pt"
+        for first in range(start, end, DELTA_FRAMES):
+            last = min(first + DELTA_FRAMES, end)
+            data: TensorDictBase = buffer.storage[torch.arange(first, last) % capacity]
+            name = f"delta_{first:07d}_{last:07d}.pt"
             with atomic_path(self.folder / name, crash_points=True) as tmp:
                 torch.save(data.to_dict(), tmp)
             needed.append(name)
@@ -74,18 +81,18 @@ class ReplayDeltas:
         if missing:
             raise FileNotFoundError(f"replay checkpoint file {self.folder / missing[0]} is missing; "
                                     f"the run cannot resume bit for bit")
-        parts = []
-        for name in record["deltas"]:
-            data = torch.load(self.folder / name, map_location="cpu", weights_only=True)
-            start, stop = _span(name)
-            parts.append((start, TensorDict(data, batch_size=[stop - start])))
-        transitions = torch.cat([td for _, td in parts])
-        transitions = transitions[end - live - parts[0][0]:]
-        if transitions.shape[0] != live:
-            raise ValueError(f"replay checkpoint in {self.folder} covers {transitions.shape[0]} of the "
-                             f"{live} transitions it needs")
+        spans = [_span(name) for name in record["deltas"]]
+        covered = spans[-1][1] - max(spans[0][0], end - live)
+        chained = all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+        if not chained or spans[0][0] > end - live or spans[-1][1] != end:
+            raise ValueError(f"replay checkpoint in {self.folder} covers {covered if chained else 'a broken chain'} of "
+                             f"the {live} transitions it needs")
         restore_writer_position(buffer.writer, cursor=(end - live) % capacity, write_count=end - live)
-        buffer.extend(transitions)
+        for name, (start, stop) in zip(record["deltas"], spans):  # one delta file in memory at a time
+            if stop <= end - live:
+                continue
+            data = TensorDict(torch.load(self.folder / name, map_location="cpu", weights_only=True), batch_size=[stop - start])
+            buffer.extend(data[max(end - live - start, 0):])
         buffer.sampler.load_state_dict(record["sampler"])
 
 
