@@ -170,3 +170,25 @@ def test_evaluate_perception_cli_reports_accuracy_recall_and_confusion(tmp_path)
     assert report["frames"] == 40 and confusion.sum() == 40
     assert report["accuracy"] == pytest.approx(confusion.diagonal().sum().item() / 40)
     assert set(report["recall"]) == {"left", "forward", "right"}
+
+
+def test_training_never_keeps_a_subnormal_weight(monkeypatch):
+    """Weights that drift to subnormal floats (slow on a CPU) are set to 0 after every step; the
+    others are untouched (lr 0: nothing else changes them)."""
+    from torchrl_explore.perception import train as train_module
+
+    planted = {}
+
+    class Planted(train_module.PerceptionNet):
+        def __init__(self, config):
+            super().__init__(config)
+            with torch.no_grad():
+                self.head[-1].weight[0, :4] = 1e-40
+            planted["weight"] = self.head[-1].weight.detach().clone()
+
+    monkeypatch.setattr(train_module, "PerceptionNet", Planted)
+    frames, labels, episodes = corridor_frames(n_episodes=6, per_episode=4)
+    result = train_perception(frames, labels, episodes, TrainConfig(epochs=1, lr=0.0, progress=False, model=SMALL))
+    weight, before = result.model.head[-1].weight.detach(), planted["weight"]
+    assert before[0, :4].eq(1e-40).all() and torch.equal(weight[0, :4], torch.zeros(4))
+    assert torch.equal(weight[:, 4:], before[:, 4:]) and torch.equal(weight[1:], before[1:])

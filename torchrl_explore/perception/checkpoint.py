@@ -65,9 +65,23 @@ def without_subnormals(state_dict: dict) -> dict:
     def flush(v):
         if not (isinstance(v, torch.Tensor) and v.is_floating_point()):
             return v
-        return torch.where(v.abs() < torch.finfo(v.dtype).tiny, torch.zeros_like(v), v)
+        return torch.where(_subnormal(v), torch.zeros_like(v), v)
 
     return {k: flush(v) for k, v in state_dict.items()}
+
+
+def flush_subnormals_(tensors) -> None:
+    """Set, in place, every subnormal entry of the float ``tensors`` to 0: what the training loop
+    does to the weights and Adam's running moments after each step, so that it never computes with
+    them (the same numbers :func:`without_subnormals` removes from a finished checkpoint)."""
+    with torch.no_grad():
+        for t in tensors:
+            if isinstance(t, torch.Tensor) and t.is_floating_point():
+                t.masked_fill_(_subnormal(t), 0.0)
+
+
+def _subnormal(v: torch.Tensor) -> torch.Tensor:
+    return (v != 0) & (v.abs() < torch.finfo(v.dtype).tiny)
 
 
 def checkpoint_payload(model: PerceptionNet, info: dict | None = None) -> dict:

@@ -20,6 +20,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from ..fileio import atomic_path
+from .checkpoint import flush_subnormals_
 from .depth_noise import KinectNoise
 from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
 
@@ -254,6 +255,10 @@ def train_perception(
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
+                # Adam drives the weights of filters that stopped learning, and their moments,
+                # towards 0; a CPU computes with subnormal floats in microcode, many times slower
+                # (README, Perception CNN): flushed, they change nothing above 1e-38.
+                flush_subnormals_([*model.parameters(), *(v for st in optimizer.state.values() for v in st.values())])
                 loss_sum += loss.item() * len(batch)
                 correct += (logits.argmax(-1).cpu() == y).sum().item()
                 bar.update()
