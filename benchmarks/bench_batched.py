@@ -414,7 +414,8 @@ def main() -> None:
     parser.add_argument("--worlds", nargs="+", default=["circular_corridor", "complex_world"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[1, 16, 64, 256])
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
-    parser.add_argument("--budget", type=int, default=1500, help="sub-env steps timed per batched measurement")
+    parser.add_argument("--budget", type=int, default=6400,
+                        help="sub-env steps timed per batched measurement (6,400: 100 timed steps at N = 64)")
     parser.add_argument("--rounds", type=int, default=3, help="measurement rounds (medians reported)")
     parser.add_argument("--pybullet-steps", type=int, default=300)
     parser.add_argument("--device", default="cpu", help="cpu, or cuda: the CUDA section at --sizes")
