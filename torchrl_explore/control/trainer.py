@@ -86,8 +86,9 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
         while state.iteration < config.iterations:
             with timings("collect"):
                 simulators, data = next(frames)  # one env step (of every robot, batched); the CNN's features
-                if data.numel() > config.iterations - state.iteration:  # the last batch may overshoot
-                    data, simulators = data[: config.iterations - state.iteration], simulators[: config.iterations - state.iteration]
+                left = config.iterations - state.iteration
+                if data.numel() > left:  # the last batch may overshoot
+                    data, simulators = data[:left], simulators[:left]
                 before, state.iteration = state.iteration, state.iteration + data.numel()
                 it = state.iteration
                 buffer.extend(data.select(*learner.in_keys))  # the transitions, as the loss reads them

@@ -62,12 +62,9 @@ def without_subnormals(state_dict: dict) -> dict:
     numbers in microcode, many times slower (README, Perception CNN). Zero changes no output by
     more than 1e-38.
     """
-    def flush(v):
-        if not (isinstance(v, torch.Tensor) and v.is_floating_point()):
-            return v
-        return torch.where(_subnormal(v), torch.zeros_like(v), v)
-
-    return {k: flush(v) for k, v in state_dict.items()}
+    copy = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in state_dict.items()}
+    flush_subnormals_(copy.values())
+    return copy
 
 
 def flush_subnormals_(tensors) -> None:
