@@ -1,4 +1,4 @@
-"""Shared fixtures: small worlds written to tmp files."""
+"""Shared fixtures and helpers: small worlds written to tmp files, training runs, a policy that reads its last command."""
 
 from __future__ import annotations
 
@@ -52,3 +52,27 @@ def assert_same_run(run, reference) -> None:
     pa = torch.load(reference / "policy.pt", weights_only=True)["control"]
     pb = torch.load(run / "policy.pt", weights_only=True)["control"]
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def last_action_policy(folder):
+    """A policy file (``folder/last.pt``) whose network chooses by its last command, whatever the
+    frame: after left forward, after forward right, after right left, from rest left; so that a
+    test can tell whether it was given the right one."""
+    import torch
+
+    from torchrl_explore.control import run_folder
+    from torchrl_explore.control.config import preset
+    from torchrl_explore.control.network import control_net, make_actor
+
+    torch.manual_seed(0)
+    actor = make_actor((8, 8, 8), last_action=True)
+    mlp = control_net(actor).mlp
+    with torch.no_grad():
+        for layer in (mlp[2], mlp[4], mlp[6]):
+            layer.weight.zero_(), layer.bias.zero_()
+        mlp[2].weight[:, :8] = 0.01 * torch.randn(8, 8)  # the features: a little
+        for last, following in enumerate((1, 2, 0, 0)):
+            mlp[2].weight[last, 8 + last] = mlp[4].weight[last, last] = 1.0
+            mlp[6].weight[following, last] = 1.0
+    return run_folder.save_policy(folder, actor, preset("tuned").replace(last_action=True), None,
+                                  "circular_corridor", path=folder / "last.pt")

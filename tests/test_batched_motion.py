@@ -11,7 +11,7 @@ import torch
 from torchrl_explore.batched import motion, progress
 from torchrl_explore.batched.calibrate import OPEN_FLOOR, measure_command_response
 from torchrl_explore.batched.pack import pack_worlds
-from torchrl_explore.commands import TURN_SIGN
+from torchrl_explore.commands import REST, TURN_SIGN
 from torchrl_explore.sim import RobotConfig, Simulation
 from torchrl_explore.worlds import Route, builtin_worlds, clearance, load_world, parse_world
 
@@ -53,7 +53,7 @@ def test_twenty_identical_commands_end_where_pybullets_do():
     try:
         for action in range(3):
             pose = torch.tensor(starts, dtype=torch.float32)
-            previous = torch.full((len(starts),), motion.REST)
+            previous = torch.full((len(starts),), REST)
             for _ in range(20):
                 pose = motion.step_poses(pose, previous, torch.full_like(previous, action), RESPONSE)
                 previous = torch.full_like(previous, action)
@@ -79,7 +79,7 @@ def _local(start, pose) -> np.ndarray:
 
 def test_first_step_from_rest_is_shorter():
     """The measured table, not a unicycle: from rest the robot covers less than at speed."""
-    assert RESPONSE[motion.REST, 1, 0] < RESPONSE[1, 1, 0] - 0.004
+    assert RESPONSE[REST, 1, 0] < RESPONSE[1, 1, 0] - 0.004
     assert abs(RESPONSE[1, 1, 2]) < 0.002 and RESPONSE[0, 0, 2] > 0.29 and RESPONSE[2, 2, 2] < -0.29
 
 

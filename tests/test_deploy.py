@@ -277,3 +277,23 @@ def run_bench_deploy(*args: str) -> dict:
 def test_bench_deploy_smoke_depth_policy():
     assert "node" not in run_bench_deploy("--node-frames", "0")
 
+
+
+def test_a_policy_that_reads_its_last_command_starts_from_rest_after_each_stop(tmp_path, frames):
+    """The robot does not move on a stop, so the command after it follows none (drive-bag; the
+    node's stops call the same ``rest``)."""
+    from conftest import last_action_policy
+
+    policy_file = last_action_policy(tmp_path)  # from rest left, after left forward, after forward right
+    metres = [frames[0], np.full((120, 160), 0.45, np.float32), frames[1], frames[2]]  # a stop second
+    bag = write_rosbags_bag(tmp_path / "bag", [(SECOND + k * SECOND // 15, m.astype(np.float32)) for k, m in
+                                               enumerate(metres)], encoding="32FC1")
+    out = tmp_path / "driven.mcap"
+    assert main(["drive-bag", str(bag), "--policy", str(policy_file), "--out", str(out), "--no-progress"]) == 0
+    turns = [msg.angular.z for _, msg in read_back(out)[CMD_VEL]]
+    # left; the stop (its command was forward); left again from rest, not right after forward; forward.
+    assert turns == [0.6, 0.0, 0.6, 0.0]
+    policy = DepthPolicy(policy_file)
+    assert [policy.act(m).command for m in metres] == [0, 1, 2, 0]  # without the stop's rest
+    policy.rest()
+    assert policy.act(metres[0]).command == 0

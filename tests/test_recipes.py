@@ -78,6 +78,9 @@ def test_recipe_rejects_unknown_options(tmp_path):
     result = _run(RECIPES / "straight_corridor.py", "--set", "expert_margin=1.0", "--out", tmp_path / "x")
     assert result.returncode == 2 and "expert_margin needs --backend batched" in result.stderr
     assert not (tmp_path / "x").exists()
+    result = _run(RECIPES / "straight_corridor.py", "--set", "last_action=true", "--workers", "2", "--out", tmp_path / "x")
+    assert result.returncode == 2 and "last_action needs the policy's last command where the env steps" in result.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_bad_env_option_is_refused_by_the_config_itself():

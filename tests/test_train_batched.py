@@ -84,3 +84,16 @@ def test_the_expert_margin_trains_on_the_batched_experts_labels(tmp_path, percep
     # the labels are in the replay checkpoint: a resume trains on them again
     assert train(None, None, run, resume=True, iterations=64).iterations == 64
     assert run_folder.read_metrics(run)["train/expert_agreement"][0][-2:] == [56, 64]
+
+
+def test_a_run_with_the_last_command_as_input_trains_stores_it_and_writes_a_policy_that_reads_it(tmp_path, perception):
+    run = tmp_path / "run"
+    config = preset("tuned", **TINY).replace(last_action=True)
+    train(config, "circular_corridor", run, seed=2, perception=perception, scale=BATCHED)
+    _, actor, meta = run_folder.load_policy(run / "policy.pt")
+    assert actor.in_keys == ["features", "last_action"] and meta["dqn"]["last_action"]
+    replay = run / "replay"
+    stored = torch.load(sorted(replay.glob("delta_*.pt"))[0], weights_only=True)
+    # A transition holds the command taken before it and, in its next state, the command itself.
+    assert torch.equal(stored["next"]["last_action"], stored["action"])
+    assert {0, 1, 2, 3} >= set(stored["last_action"].tolist()) and 3 in stored["last_action"].tolist()

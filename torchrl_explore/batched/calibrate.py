@@ -14,9 +14,8 @@ import math
 
 import numpy as np
 
-from ..commands import TURN_SIGN
+from ..commands import REST, TURN_SIGN
 from ..sim import RobotConfig, SimConfig
-from .motion import REST
 
 #: An open floor: one wall far out of reach, so no contact ever shapes the motion.
 OPEN_FLOOR = {"name": "open_floor", "walls": [{"from": [80.0, 80.0], "to": [81.0, 80.0]}],

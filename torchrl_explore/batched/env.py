@@ -11,6 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from ..commands import REST
 from ..envs.corridor_env import EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
@@ -174,7 +175,7 @@ class BatchedCorridorEnv(EnvBase):
         zeros = lambda *s, dtype=f32: torch.zeros((n, *s), dtype=dtype, device=d)  # noqa: E731
         cam = self.camera_config
         return {
-            "pose": zeros(3), "previous": torch.full((n,), motion.REST, device=d), "world": zeros(dtype=torch.long),
+            "pose": zeros(3), "previous": torch.full((n,), REST, device=d), "world": zeros(dtype=torch.long),
             "steps": zeros(dtype=torch.long), "distance": zeros(), "progress": zeros(), "route_s": zeros(),
             "moves": zeros(self.config.stuck_steps + 1, 2), "moves_seen": zeros(dtype=torch.long),
             "ground_low": zeros(), "ground_high": zeros(), "since_new_ground": zeros(dtype=torch.long),
@@ -198,7 +199,7 @@ class BatchedCorridorEnv(EnvBase):
             zero = torch.zeros_like(which, dtype=torch.float32)
             values = {
                 "world": world, "pose": pose, "route_s": progress.project(self.packed, world, pose[:, :2]),
-                "previous": torch.full_like(which, motion.REST), "steps": torch.zeros_like(which),
+                "previous": torch.full_like(which, REST), "steps": torch.zeros_like(which),
                 "cause": torch.full_like(which, RUNNING), "distance": zero, "progress": zero, "ground_low": zero,
                 "ground_high": zero, "since_new_ground": torch.zeros_like(which), "moves": pose[:, None, :2],
                 "moves_seen": torch.ones_like(which), "depth": depth, "min_depth": depth.amin(dim=(1, 2)),

@@ -13,16 +13,23 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from ..commands import REST
 from ..control.evaluation import Episode, GreedyPolicy
+from ..control.network import LAST_ACTION
 from .env import CAUSES, BatchedCorridorEnv
 
 
 @torch.no_grad()
-def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor) -> torch.Tensor:
-    """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor."""
+def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None) -> torch.Tensor:
+    """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor
+    (which may read each robot's ``last_action`` (N,) too; ``None``: every robot at rest)."""
     td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
+    inputs = TensorDict({policy.key: td[policy.key]}, td.batch_size)
+    if policy.reads_last_action:
+        at_rest = torch.full((depth.shape[0],), REST, device=depth.device)
+        inputs[LAST_ACTION] = at_rest if last_action is None else last_action
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return policy.actor(TensorDict({policy.key: td[policy.key]}, td.batch_size))["action"]
+        return policy.actor(inputs)["action"]
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
@@ -49,8 +56,9 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     steps = torch.zeros(episodes, dtype=torch.long, device=env.device)
     end = td["info"].clone()
     paths = [td["info", "pose"][:, :2].cpu()]
+    last_action = torch.full((episodes,), REST, device=env.device)
     for _ in range(max_steps):
-        td["action"] = greedy_actions(policy, td["depth"])
+        td["action"] = last_action = greedy_actions(policy, td["depth"], last_action)
         out = env.step(td)["next"]
         score += torch.where(running, out["reward"][:, 0], 0.0)
         steps += running.long()

@@ -17,8 +17,6 @@ import torch
 
 from .pack import KIND_WALL, PackedWorlds
 
-REST = 3
-"""The "previous command" of a robot that has just been placed (at rest)."""
 
 #: Mean body-frame displacement (forward m, left m, turn rad) per (previous command, command);
 #: rows: previous left, forward, right, at rest; columns: command left, forward, right.
@@ -42,7 +40,7 @@ def step_poses(pose: torch.Tensor, previous: torch.Tensor, action: torch.Tensor,
 
     Args:
         pose: (N, 3) x, y, yaw.
-        previous: (N,) the command before (0-2) or :data:`REST`.
+        previous: (N,) the command before (0-2) or :data:`~torchrl_explore.commands.REST`.
         action: (N,) the command, 0 left, 1 forward, 2 right.
         response: (4, 3, 3) :data:`COMMAND_RESPONSE` as a tensor on the poses' device.
     """

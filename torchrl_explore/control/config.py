@@ -80,6 +80,11 @@ class DQNConfig:
     """Weight of DQfD's large-margin loss towards the privileged expert teleoperator's command
     (control/loss.py), added to the DQN loss; 0 = pure DQN. Needs the batched backend, whose env
     labels every frame with the expert's command for the robot's pose."""
+    last_action: bool = False
+    """Give the control network the command it took last (TorchRL's ``LastAction`` transform on
+    the env; at an episode's start :data:`~torchrl_explore.commands.REST`) beside the CNN's
+    features. One frame of a 57-degree camera facing a wall does not say which way the corridor
+    turns; the command taken while the opening was still in view does. Off in the paper."""
     env: dict = field(default_factory=dict)
     """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
 

@@ -14,25 +14,37 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from ..commands import REST
 from ..envs import CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 from ..worlds import RANDOM_WORLDS, load_world
+from .network import LAST_ACTION
 
 
 class GreedyPolicy:
     """Depth frame -> command, through the perception transform and the greedy Q-value actor.
 
+    An actor that also reads the command taken last (``DQNConfig.last_action``) is given the one
+    this policy returned last: :meth:`rest` puts it back to
+    :data:`~torchrl_explore.commands.REST`, as at the start of an episode or after a stop.
+
     Args:
         perception: the transform that makes the actor's input from a ``depth`` frame: the
             Compose of :func:`~torchrl_explore.transforms.make_perception_transform`, or for an
             end-to-end actor just :class:`~torchrl_explore.transforms.DepthPreprocess`.
-        actor: a Q-value actor; it reads its one in key (``features`` or ``depth``).
+        actor: a Q-value actor; it reads ``features`` or ``depth``, and maybe ``last_action``.
     """
 
     def __init__(self, perception, actor):
         self.perception = perception
         self.actor = actor
         self.key = actor.in_keys[0]
+        self.reads_last_action = LAST_ACTION in actor.in_keys
+        self.last_action = REST
+
+    def rest(self) -> None:
+        """The robot is at rest: the next command follows none."""
+        self.last_action = REST
 
     @torch.no_grad()
     def features(self, depth: np.ndarray) -> torch.Tensor:
@@ -40,10 +52,18 @@ class GreedyPolicy:
         return self.perception(TensorDict({"depth": torch.as_tensor(depth)}, []))[self.key]
 
     @torch.no_grad()
-    def __call__(self, depth: np.ndarray) -> int:
+    def act(self, depth: np.ndarray) -> TensorDict:
+        """The actor's output (``action``, ``action_value``) for one frame; remembers the command."""
         td = TensorDict({self.key: self.features(depth)}, [])
+        if self.reads_last_action:
+            td[LAST_ACTION] = torch.tensor(self.last_action)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            return int(self.actor(td)["action"])
+            td = self.actor(td)
+        self.last_action = int(td["action"])
+        return td
+
+    def __call__(self, depth: np.ndarray) -> int:
+        return int(self.act(depth)["action"])
 
 
 REACHED_END = 0.9
@@ -126,10 +146,13 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
                 depth_noise: KinectNoise | None = None) -> Episode:
     """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass.
 
+    A policy with a memory of its commands (:class:`GreedyPolicy`) starts the episode at rest.
     With ``depth_noise``, the policy sees every frame corrupted by that sensor model (seeded
     ``seed``, so an episode repeats exactly); the env's own rules read the exact frame.
     """
     obs, info = env.reset(seed=seed)
+    if isinstance(policy, GreedyPolicy):
+        policy.rest()
     see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
     score, trajectory = 0.0, [_xy(info)]
     for step in range(1, max_steps + 1):
@@ -180,8 +203,12 @@ def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: in
 
 @torch.no_grad()
 def mean_q(actor, states: torch.Tensor) -> list[float]:
-    """Mean Q-value of each command (left, forward, right) over the state set."""
-    td = actor(TensorDict({actor.in_keys[0]: states}, [states.shape[0]]))
+    """Mean Q-value of each command (left, forward, right) over the state set (seen from rest, by
+    an actor that reads its last command)."""
+    td = TensorDict({actor.in_keys[0]: states}, [states.shape[0]])
+    if LAST_ACTION in actor.in_keys:
+        td[LAST_ACTION] = torch.full((states.shape[0],), REST)
+    td = actor(td)
     return td["action_value"].mean(0).tolist()
 
 

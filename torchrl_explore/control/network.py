@@ -23,6 +23,10 @@ from .config import DQNConfig
 
 FEATURE_SHAPE = (64, 15, 20)
 N_ACTIONS = 3
+LAST_ACTION = "last_action"
+"""The key of the command taken last, where the control network reads it (``DQNConfig.last_action``)."""
+LAST_ACTION_WIDTH = N_ACTIONS + 1
+"""One-hot width of the last command: the three commands and :data:`~torchrl_explore.commands.REST`."""
 
 
 class ControlNet(nn.Module):
@@ -31,21 +35,32 @@ class ControlNet(nn.Module):
     Args:
         hidden: the three hidden layer sizes.
         feature_shape: shape of one feature map stack.
+        last_action: the network also reads the command taken last (``last_action``, 0-2, or
+            :data:`~torchrl_explore.commands.REST` at an episode's start), one-hot beside the
+            first hidden layer's output: beside the 19,200 features of the first layer's input,
+            four more would start with a vanishing share of it.
     """
 
-    def __init__(self, hidden: tuple[int, ...] = DQNConfig.hidden, feature_shape=FEATURE_SHAPE):
+    def __init__(self, hidden: tuple[int, ...] = DQNConfig.hidden, feature_shape=FEATURE_SHAPE,
+                 last_action: bool = False):
         super().__init__()
         self.hidden = tuple(hidden)
         self.feature_shape = tuple(feature_shape)
+        self.last_action = last_action
         layers, width = [], math.prod(feature_shape)
-        for size in hidden:
-            layers += [nn.Linear(width, size), nn.ReLU()]
+        for i, size in enumerate(hidden):
+            layers += [nn.Linear(width + (LAST_ACTION_WIDTH if last_action and i == 1 else 0), size), nn.ReLU()]
             width = size
         layers.append(nn.Linear(width, N_ACTIONS))
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.mlp(features.flatten(-len(self.feature_shape)))
+    def forward(self, features: torch.Tensor, last_action: torch.Tensor | None = None) -> torch.Tensor:
+        x = features.flatten(-len(self.feature_shape))
+        if not self.last_action:
+            return self.mlp(x)
+        x = self.mlp[:2](x)
+        last = nn.functional.one_hot(last_action.long(), LAST_ACTION_WIDTH).to(x.dtype)
+        return self.mlp[2:](torch.cat([x, last.expand(*x.shape[:-1], LAST_ACTION_WIDTH)], -1))
 
 
 class EndToEndNet(nn.Module):
@@ -60,10 +75,10 @@ class EndToEndNet(nn.Module):
         self.perception = perception.train().requires_grad_(True)
         self.control = control
 
-    def forward(self, depth: torch.Tensor) -> torch.Tensor:
+    def forward(self, depth: torch.Tensor, *last_action: torch.Tensor) -> torch.Tensor:
         lead = depth.shape[:-3]
         features = self.perception.features(depth.reshape(-1, *depth.shape[-3:]))
-        return self.control(features.reshape(*lead, *features.shape[1:]))
+        return self.control(features.reshape(*lead, *features.shape[1:]), *last_action)
 
 
 def action_spec() -> Categorical:
@@ -71,17 +86,20 @@ def action_spec() -> Categorical:
     return Categorical(N_ACTIONS)
 
 
-def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None) -> QValueActor:
+def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None,
+               last_action: bool = False) -> QValueActor:
     """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
 
     Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
     :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
-    :class:`~torchrl_explore.transforms.DepthPreprocess` output).
+    :class:`~torchrl_explore.transforms.DepthPreprocess` output). With ``last_action`` it also
+    reads :data:`LAST_ACTION` (see :class:`ControlNet`).
     """
+    extra = [LAST_ACTION] if last_action else []
     if perception is None:
-        return QValueActor(ControlNet(hidden), in_keys=["features"], spec=action_spec())
-    net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape))
-    return QValueActor(net, in_keys=["depth"], spec=action_spec())
+        return QValueActor(ControlNet(hidden, last_action=last_action), in_keys=["features", *extra], spec=action_spec())
+    net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action))
+    return QValueActor(net, in_keys=["depth", *extra], spec=action_spec())
 
 
 def control_net(actor: QValueActor) -> ControlNet:

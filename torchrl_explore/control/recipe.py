@@ -181,6 +181,9 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     if config.expert_margin and scale.backend != "batched":
         raise ValueError("expert_margin needs --backend batched: only the batched env labels its frames with the "
                          "expert's command")
+    if config.last_action and scale.workers > 1 and scale.ray is None:
+        raise ValueError("last_action needs the policy's last command where the env steps: use one simulator, "
+                         "--backend batched or --ray, not --workers N (which applies the transforms to collected data)")
     # The logger creates the folder: only once every option is known to be good, and before the
     # run folder's files, so that an unavailable logger fails before anything is written.
     logger = make_logger(args.logger, out)

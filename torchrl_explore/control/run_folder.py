@@ -128,6 +128,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
         "format": POLICY_FORMAT,
         "version": POLICY_VERSION,
         "hidden": list(net.hidden),
+        "last_action": net.last_action,
         "control": weights,
         "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
                        if tuned is not None else
@@ -155,7 +156,8 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    actor = make_actor(tuple(payload["hidden"]))
+    # Files written before the last-action input have no "last_action": their networks do not read it.
+    actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)))
     net: ControlNet = control_net(actor)
     try:
         net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))

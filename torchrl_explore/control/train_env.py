@@ -2,6 +2,7 @@
 
     simulator (GymEnv of CorridorEnv: ``depth`` 120x160 m)
         -> DepthPreprocess -> PerceptionTransform (frozen CNN: ``features`` 64x15x20)
+        [-> LastAction (``last_action``: the command taken last), for ``DQNConfig.last_action``]
 
 With end-to-end fine-tuning the CNN belongs to the actor, and the transform only preprocesses.
 """
@@ -10,12 +11,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import Compose, EnvBase, LastAction, TransformedEnv
 
 from ..batched import BatchedCorridorEnv
+from ..commands import REST
 from ..envs import CorridorEnv, make_gym_env
 from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
+from .network import LAST_ACTION
 from ..transforms import DepthPreprocess, make_perception_transform
 
 
@@ -38,6 +41,10 @@ class TrainEnv:
         random_pool: random worlds in that pool.
         expert: the batched backend labels every frame with the expert's command (for the
             config's ``expert_margin`` loss).
+        last_action: the transform also writes the command taken last (TorchRL's
+            ``LastAction``; :data:`~torchrl_explore.commands.REST` after a reset) for the
+            config's ``last_action`` network. It needs the env's step, so it runs where the env
+            does: not in the worker layout, which applies the transform to collected data.
     """
 
     world: object
@@ -50,6 +57,7 @@ class TrainEnv:
     seed: int = 0
     random_pool: int = 64
     expert: bool = False
+    last_action: bool = False
 
     def simulator(self) -> EnvBase:
         if self.backend == "batched":
@@ -58,7 +66,10 @@ class TrainEnv:
         return make_gym_env(self.world, device=self.device, **self.overrides)
 
     def transform(self):
-        return actor_input_transform(self.perception, self.finetune, del_keys=True).to(self.device)
+        transform = actor_input_transform(self.perception, self.finetune, del_keys=True)
+        if self.last_action:
+            transform = Compose(transform, last_action_transform())
+        return transform.to(self.device)
 
     def __call__(self) -> TransformedEnv:
         return TransformedEnv(self.simulator(), self.transform())
@@ -70,6 +81,11 @@ def actor_input_transform(perception, finetune: bool, del_keys: bool = False):
     if finetune:
         return DepthPreprocess(perception_net(perception).config)
     return make_perception_transform(perception, del_keys=del_keys)
+
+
+def last_action_transform() -> LastAction:
+    """TorchRL's ``LastAction``: the command taken last under ``last_action``, at rest after a reset."""
+    return LastAction(out_keys=[LAST_ACTION], default=REST)
 
 
 def perception_net(perception) -> PerceptionNet:

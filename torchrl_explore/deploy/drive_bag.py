@@ -108,6 +108,8 @@ def drive_bag(bag: str | os.PathLike, policy: DepthPolicy, out: str | os.PathLik
                 frame = policy.frame(msg, where)
                 action = policy.act(frame)
                 reason = frame_stop(frame, safety)
+                if reason:  # the node stops here instead: its next command follows a stop
+                    policy.rest()
                 stops.update([reason] if reason else [])
                 twist = STOP if reason else action.twist
                 writer.write_message(t.depth, schema[IMAGE], msg, stamp)

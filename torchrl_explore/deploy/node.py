@@ -172,6 +172,7 @@ class DriveNode:
         if repeat and reason == self._stopped_for and now - self._last_stop_sent < self.safety.stale_after:
             return
         self._publish(*STOP, stamp_ns if stamp_ns is not None else time.time_ns())
+        self.policy.rest()
         self._last_stop_sent = now
         self.stats.stops[reason] = self.stats.stops.get(reason, 0) + 1
         if reason != self._stopped_for:

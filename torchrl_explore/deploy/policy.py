@@ -26,8 +26,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..control.evaluation import GreedyPolicy
 from ..control.run_folder import load_policy
@@ -150,7 +148,6 @@ class DepthPolicy:
         perception, actor, self.metadata = load_policy(self.policy_file)
         self.config = config
         self._greedy = GreedyPolicy(perception, actor)
-        self._actor = actor
         self._height, self._width = perception[0].config.frame_shape
 
     def frame(self, image, where: str = "depth image") -> np.ndarray:
@@ -185,12 +182,14 @@ class DepthPolicy:
     @torch.no_grad()
     def act(self, frame: np.ndarray) -> Action:
         """The greedy command of a :meth:`frame`, its Q-values and Twist."""
-        td = TensorDict({self._greedy.key: self._greedy.features(frame)}, [])
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = self._actor(td)
+        td = self._greedy.act(frame)
         command = int(td["action"])
         twist = Twist(self.config.linear_speed, TURN_SIGN[command] * self.config.angular_speed)
         return Action(command, td["action_value"].numpy().astype(np.float32), twist)
+
+    def rest(self) -> None:
+        """The robot was stopped: a policy that reads its last command starts again from rest."""
+        self._greedy.rest()
 
     def __call__(self, image, where: str = "depth image") -> Action:
         """:meth:`act` on the :meth:`frame` of one image."""
