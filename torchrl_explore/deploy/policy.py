@@ -126,6 +126,9 @@ def image_of_array(depth: np.ndarray) -> RawImage:
 class DepthPolicy:
     """A policy file as a function of one depth frame: ``command, q_values, twist = policy(image)``.
 
+    A policy trained with its last command as an input (``--set last_action=true``) is given the
+    command it returned last; call :meth:`rest` whenever the robot is stopped instead.
+
     Args:
         policy_file: a policy written by training or ``export-policy`` (``RUN/policy.pt``), or the name
             of a shipped one (``circular_corridor``).
