@@ -15,7 +15,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..commands import REST
 from ..control.evaluation import Episode, GreedyPolicy
-from ..control.network import LAST_ACTION
+from ..control.network import actor_input
 from .env import CAUSES, BatchedCorridorEnv
 
 
@@ -24,12 +24,8 @@ def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch
     """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor
     (which may read each robot's ``last_action`` (N,) too; ``None``: every robot at rest)."""
     td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
-    inputs = TensorDict({policy.key: td[policy.key]}, td.batch_size)
-    if policy.reads_last_action:
-        at_rest = torch.full((depth.shape[0],), REST, device=depth.device)
-        inputs[LAST_ACTION] = at_rest if last_action is None else last_action
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return policy.actor(inputs)["action"]
+        return policy.actor(actor_input(policy.actor, td[policy.key], last_action))["action"]
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,

@@ -18,7 +18,7 @@ from ..commands import REST
 from ..envs import CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 from ..worlds import RANDOM_WORLDS, load_world
-from .network import LAST_ACTION
+from .network import actor_input
 
 
 class GreedyPolicy:
@@ -39,7 +39,6 @@ class GreedyPolicy:
         self.perception = perception
         self.actor = actor
         self.key = actor.in_keys[0]
-        self.reads_last_action = LAST_ACTION in actor.in_keys
         self.last_action = REST
 
     def rest(self) -> None:
@@ -54,9 +53,7 @@ class GreedyPolicy:
     @torch.no_grad()
     def act(self, depth: np.ndarray) -> TensorDict:
         """The actor's output (``action``, ``action_value``) for one frame; remembers the command."""
-        td = TensorDict({self.key: self.features(depth)}, [])
-        if self.reads_last_action:
-            td[LAST_ACTION] = torch.tensor(self.last_action)
+        td = actor_input(self.actor, self.features(depth), self.last_action)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = self.actor(td)
         self.last_action = int(td["action"])
@@ -205,10 +202,7 @@ def collect_eval_states(env: CorridorEnv, policy: GreedyPolicy, n: int, seed: in
 def mean_q(actor, states: torch.Tensor) -> list[float]:
     """Mean Q-value of each command (left, forward, right) over the state set (seen from rest, by
     an actor that reads its last command)."""
-    td = TensorDict({actor.in_keys[0]: states}, [states.shape[0]])
-    if LAST_ACTION in actor.in_keys:
-        td[LAST_ACTION] = torch.full((states.shape[0],), REST)
-    td = actor(td)
+    td = actor(actor_input(actor, states))
     return td["action_value"].mean(0).tolist()
 
 

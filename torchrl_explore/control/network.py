@@ -11,13 +11,14 @@ import copy
 import math
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 
+from ..commands import REST
 from ..perception.model import PerceptionNet
 from .config import DQNConfig
 
@@ -100,6 +101,17 @@ def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: Perceptio
         return QValueActor(ControlNet(hidden, last_action=last_action), in_keys=["features", *extra], spec=action_spec())
     net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action))
     return QValueActor(net, in_keys=["depth", *extra], spec=action_spec())
+
+
+def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor | int | None = None) -> TensorDict:
+    """What ``actor`` reads, for ``x`` (features or a preprocessed frame, batch dims first): ``x``
+    under its first in key and, for an actor that reads its last command, ``last_action``
+    (``None``: every robot at rest)."""
+    td = TensorDict({actor.in_keys[0]: x}, x.shape[:-3], device=x.device)
+    if LAST_ACTION in actor.in_keys:
+        td[LAST_ACTION] = (torch.full(td.batch_size, REST, device=x.device) if last_action is None
+                           else torch.as_tensor(last_action, device=x.device))
+    return td
 
 
 def control_net(actor: QValueActor) -> ControlNet:

@@ -18,8 +18,8 @@ from ..commands import REST
 from ..envs import CorridorEnv, make_gym_env
 from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
-from .network import LAST_ACTION
 from ..transforms import DepthPreprocess, make_perception_transform
+from .network import LAST_ACTION
 
 
 @dataclass(frozen=True)
