@@ -40,6 +40,19 @@ def test_bad_world_is_one_clear_error(tmp_path, capsys):
     assert "bad.json" in err and "'walls'" in err and "Traceback" not in err
 
 
+def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
+    from torchrl_explore.batched import BatchedCorridorEnv
+    from torchrl_explore.worlds import load_world
+
+    assert main(["worlds", "pool", "--seed", "3", "--count", "2", "--out", str(tmp_path)]) == 0
+    files = sorted(tmp_path.glob("*.json"))
+    assert [f.name for f in files] == ["pool3_random-0.json", "pool3_random-1.json"]
+    trained_on = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=4).worlds[:2]
+    assert [load_world(f).to_dict()["walls"] for f in files] == [w.to_dict()["walls"] for w in trained_on]
+    assert main(["worlds", "pool", "--count", "0", "--out", str(tmp_path / "none")]) == 2
+    assert "--count must be >= 1" in capsys.readouterr().err and not (tmp_path / "none").exists()
+
+
 def test_demo_writes_pictures_and_summary(tmp_path):
     assert main(["demo", "--world", "straight_corridor", "--steps", "40", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())

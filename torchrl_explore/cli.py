@@ -42,6 +42,22 @@ def _worlds_generate(args) -> None:
     print(f"{world.name}: {world.description}; wrote {args.out}")
 
 
+def _worlds_pool(args) -> None:
+    import json
+    from pathlib import Path
+
+    from .fileio import write_text
+    from .worlds.generate import training_pool
+
+    if args.count < 1:
+        raise ValueError(f"worlds pool: --count must be >= 1, got {args.count}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for world in training_pool(args.seed, args.count):
+        write_text(out / f"pool{args.seed}_{world.name}.json", json.dumps(world.to_dict(), indent=1))
+    print(f"wrote the first {args.count} worlds of seed {args.seed}'s training pool to {out}/")
+
+
 def _demo(args) -> None:
     from .demo import demo_drive
 
@@ -176,6 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--name", help="the world's name (default random_<seed>)")
     gen.add_argument("--out", required=True, help="world file to write")
     gen.set_defaults(func=_worlds_generate)
+    pool = worlds.add_parser("pool", help="write the random worlds a run of --seed trains on (batched backend, --world random)")
+    pool.add_argument("--seed", type=int, default=0, help="the run's --seed")
+    pool.add_argument("--count", type=int, default=10, help="how many of the pool's first worlds")
+    pool.add_argument("--out", required=True, help="folder to write the world files into")
+    pool.set_defaults(func=_worlds_pool)
 
     demo = sub.add_parser("demo", help="drive the expert through a world and plot its trajectory")
     demo.add_argument("--world", default="circular_corridor", help="built-in name or world file path")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -15,7 +14,7 @@ from ..commands import REST
 from ..envs.corridor_env import EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
-from ..worlds.generate import random_world
+from ..worlds.generate import training_pool
 from . import motion, progress
 from .expert import expert_actions
 from .pack import pack_worlds
@@ -27,8 +26,6 @@ CAUSES = ("", "min_depth", "wall_contact", "obstacle_contact", "stuck", "no_prog
 RUNNING, MIN_DEPTH, WALL_CONTACT, OBSTACLE_CONTACT, STUCK, NO_PROGRESS, TIME_LIMIT = range(len(CAUSES))
 #: Random starts are drawn this many at a time per robot, up to 1000 draws (as the pybullet env).
 _DRAWS_PER_ROUND = 16
-#: Second word of the random pool's seed (``default_rng([seed, RANDOM_POOL_STREAM])``).
-RANDOM_POOL_STREAM = 0x9001
 
 
 class BatchedCorridorEnv(EnvBase):
@@ -123,12 +120,7 @@ class BatchedCorridorEnv(EnvBase):
         if not choices:
             raise ValueError("BatchedCorridorEnv needs at least one world")
         fixed = [w for w in choices if not (isinstance(w, str) and w == RANDOM_WORLDS)]
-        pool = []
-        if len(fixed) < len(choices):
-            # A seed stream of its own: no world of the pool is the world of any integer seed
-            # given to ``random_world`` (``torchrl-explore worlds generate --seed``).
-            rng = np.random.default_rng([seed, RANDOM_POOL_STREAM])
-            pool = [random_world(rng, name=f"random-{i}") for i in range(random_pool)]
+        pool = training_pool(seed, random_pool) if len(fixed) < len(choices) else []
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config, self.robot_config, self.camera_config, self.sim_config = config, robot, camera, sim
         self.worlds = fixed + pool

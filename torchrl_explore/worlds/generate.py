@@ -98,6 +98,23 @@ def turns(centre: np.ndarray) -> np.ndarray:
     return np.degrees((turn + math.pi) % (2 * math.pi) - math.pi)
 
 
+POOL_STREAM = 0x9001
+"""Second word of a training pool's seed (``default_rng([seed, POOL_STREAM])``): a stream apart
+from ``default_rng(seed)``, so no pool ever holds the world of ``worlds generate --seed``."""
+
+
+def training_pool(seed: int, count: int) -> list[World]:
+    """The first ``count`` worlds of the pool of random worlds that a run seeded ``seed`` trains on
+    (the batched backend's ``world="random"``; ``worlds pool`` writes them as files).
+
+    The pool is drawn in order, so the first ``count`` worlds of a larger pool are these. Driving
+    a policy in the worlds it trained on beside unseen ones (``worlds generate``) tells a policy
+    that has not learnt to drive from one that does not carry what it learnt to new worlds.
+    """
+    rng = np.random.default_rng([seed, POOL_STREAM])
+    return [random_world(rng, name=f"random-{i}") for i in range(count)]
+
+
 def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
                  dead_ends: bool | None = None) -> World:
     """A random closed corridor world (see the module docstring for what it holds).
