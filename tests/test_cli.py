@@ -40,6 +40,17 @@ def test_bad_world_is_one_clear_error(tmp_path, capsys):
     assert "bad.json" in err and "'walls'" in err and "Traceback" not in err
 
 
+def test_worlds_generate_writes_a_file_that_loads_back_as_the_seeds_world(tmp_path):
+    import numpy as np
+
+    from torchrl_explore.worlds import load_world
+    from torchrl_explore.worlds.generate import random_world
+
+    out = tmp_path / "w.json"
+    assert main(["worlds", "generate", "--seed", "3", "--out", str(out)]) == 0
+    assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3").to_dict()
+
+
 def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
     from torchrl_explore.batched import BatchedCorridorEnv
     from torchrl_explore.worlds import load_world

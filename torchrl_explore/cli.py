@@ -30,23 +30,20 @@ def _worlds_show(args) -> None:
 
 
 def _worlds_generate(args) -> None:
-    import json
-
     import numpy as np
 
-    from .fileio import write_text
+    from .worlds import save_world
     from .worlds.generate import random_world
 
     world = random_world(np.random.default_rng(args.seed), name=args.name or f"random_{args.seed}")
-    write_text(args.out, json.dumps(world.to_dict(), indent=1))
+    save_world(world, args.out)
     print(f"{world.name}: {world.description}; wrote {args.out}")
 
 
 def _worlds_pool(args) -> None:
-    import json
     from pathlib import Path
 
-    from .fileio import write_text
+    from .worlds import save_world
     from .worlds.generate import training_pool
 
     if args.count < 1:
@@ -54,7 +51,7 @@ def _worlds_pool(args) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for world in training_pool(args.seed, args.count):
-        write_text(out / f"pool{args.seed}_{world.name}.json", json.dumps(world.to_dict(), indent=1))
+        save_world(world, out / f"pool{args.seed}_{world.name}.json")
     print(f"wrote the first {args.count} worlds of seed {args.seed}'s training pool to {out}/")
 
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..fileio import write_text
+
 BUILTIN_DIR = Path(__file__).parent / "builtin"
 KNOWN_KEYS = {"name", "walls", "obstacles", "start_poses", "route", "loop", "description"}
 REQUIRED_KEYS = ("name", "walls", "start_poses", "route")
@@ -138,6 +140,12 @@ def load_world(name_or_path: str | Path | World) -> World:
     except RecursionError:
         raise WorldError(f"{path}: not valid JSON (nested too deeply to be a world file)") from None
     return parse_world(data, source=str(path))
+
+
+def save_world(world: World, path: str | Path) -> None:
+    """Write ``world`` as a world file that :func:`load_world` reads back (atomically: a crash
+    leaves the old file or none, never half of one)."""
+    write_text(path, json.dumps(world.to_dict(), indent=1))
 
 
 def parse_world(data: Any, source: str = "<dict>") -> World:
