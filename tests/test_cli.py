@@ -135,3 +135,13 @@ def test_evaluate_on_the_batched_backend(tmp_path, capsys):
     capsys.readouterr()
     assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--depth-noise", "kinect"]) == 2
     assert "--depth-noise is applied by the pybullet evaluation only" in capsys.readouterr().err
+
+
+def test_worlds_mirror_writes_the_left_right_mirror_image(tmp_path):
+    from torchrl_explore.worlds import load_world, mirror_world
+
+    out = tmp_path / "m.json"
+    assert main(["worlds", "mirror", "complex_world", "--out", str(out)]) == 0
+    mirrored = load_world(out)
+    assert mirrored.to_dict() == mirror_world(load_world("complex_world")).to_dict()
+    assert mirrored.name == "complex_world_mirrored"

@@ -145,3 +145,45 @@ def test_route_projection_progress_and_wrap():
     assert open_route.point_at(10.0)[:2] == pytest.approx((3.0, 0.0))
     assert open_route.advance(2.0, 1.0) == -1.0
     assert math.isclose(Route.of(load_world("circular_corridor")).length, 16.4)
+
+
+def test_mirror_world_shows_the_robot_the_flip_of_every_frame_and_turns_its_rings_round():
+    """The mirror image of a clockwise ring is counter-clockwise, mirroring twice gives the world
+    back, and a robot placed at the mirrored pose sees the left-right flip of the original frame."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_explore.batched import BatchedCorridorEnv
+    from torchrl_explore.worlds import mirror_world
+    from torchrl_explore.worlds.generate import turns
+
+    world = load_world("complex_world")
+    x, y, _ = world.start_poses[0]
+    world = dataclasses.replace(world, start_poses=((x, y, world.start_poses[0][2] + 0.5),))  # a view off the axis
+    mirrored = mirror_world(world)
+    back = mirror_world(mirrored)
+    for key in ("walls", "obstacles", "start_poses", "route"):
+        np.testing.assert_allclose(np.array(_numbers(back.to_dict()[key])), np.array(_numbers(world.to_dict()[key])),
+                                   atol=1e-9)
+    route, route_m = np.array(world.route), np.array(mirrored.route)
+    assert world.loop and np.sign(turns(route).sum()) == -np.sign(turns(route_m).sum())
+
+    def first_frame(w):
+        env = BatchedCorridorEnv(w, num_envs=1, start="fixed")
+        return env.reset(TensorDict({"start_pose": torch.tensor([w.start_poses[0]])}, [1]))["depth"][0]
+
+    frame, frame_m = first_frame(world), first_frame(mirrored)
+    assert (frame - frame_m.flip(-1)).abs().mean() < 0.05  # the flip, to a column of the camera's centre
+    assert (frame - frame_m).abs().mean() > 0.2  # and not the same view
+
+
+def _numbers(value):
+    """Every number of a world file's entry, flattened (strings such as an obstacle's type left out)."""
+    if isinstance(value, dict):
+        return [n for v in value.values() for n in _numbers(v)]
+    if isinstance(value, (list, tuple)):
+        return [n for v in value for n in _numbers(v)]
+    return [float(value)] if isinstance(value, (int, float)) and not isinstance(value, bool) else []

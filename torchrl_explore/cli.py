@@ -55,6 +55,14 @@ def _worlds_pool(args) -> None:
     print(f"wrote the first {args.count} worlds of seed {args.seed}'s training pool to {out}/")
 
 
+def _worlds_mirror(args) -> None:
+    from .worlds import load_world, mirror_world, save_world
+
+    world = mirror_world(load_world(args.world))
+    save_world(world, args.out)
+    print(f"{world.name}: {world.description}; wrote {args.out}")
+
+
 def _demo(args) -> None:
     from .demo import demo_drive
 
@@ -194,6 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
     pool.add_argument("--count", type=int, default=10, help="how many of the pool's first worlds")
     pool.add_argument("--out", required=True, help="folder to write the world files into")
     pool.set_defaults(func=_worlds_pool)
+    mirror = worlds.add_parser("mirror", help="write a world mirrored left-right (its rings driven the other way round)")
+    mirror.add_argument("world", help="built-in name or world file path")
+    mirror.add_argument("--out", required=True, help="world file to write")
+    mirror.set_defaults(func=_worlds_mirror)
 
     demo = sub.add_parser("demo", help="drive the expert through a world and plot its trajectory")
     demo.add_argument("--world", default="circular_corridor", help="built-in name or world file path")

@@ -2,8 +2,8 @@
 
 from .route import Route, RoutePoint
 from .world import (
-    RANDOM_WORLDS, Obstacle, Wall, World, WorldError, builtin_worlds, clearance, load_world, parse_world, save_world,
-    world_specs,
+    RANDOM_WORLDS, Obstacle, Wall, World, WorldError, builtin_worlds, clearance, load_world, mirror_world, parse_world,
+    save_world, world_specs,
 )
 
 __all__ = [
@@ -17,6 +17,7 @@ __all__ = [
     "builtin_worlds",
     "clearance",
     "load_world",
+    "mirror_world",
     "parse_world",
     "save_world",
     "world_specs",

@@ -7,6 +7,7 @@ problem, so a typo in a user's world never turns into a silent empty corridor.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -146,6 +147,33 @@ def save_world(world: World, path: str | Path) -> None:
     """Write ``world`` as a world file that :func:`load_world` reads back (atomically: a crash
     leaves the old file or none, never half of one)."""
     write_text(path, json.dumps(world.to_dict(), indent=1))
+
+
+def mirror_world(world: World) -> World:
+    """``world`` mirrored left-right (about the vertical line through the middle of its bounds):
+    its rings are driven the other way round, every left-hand corner becomes a right-hand one.
+
+    The route keeps its order and each start pose its place and heading in the mirror image, so
+    the robot sees the left-right flip of every frame it would see in ``world``. A policy that
+    meets the goal in a world but not in its mirror image has learnt one way round, not to drive.
+    """
+    xmin, _, xmax, _ = world.bounds(margin=0.0)
+
+    def flip(p):
+        return xmin + xmax - p[0], p[1]
+
+    def heading(yaw):
+        return math.remainder(math.pi - yaw, 2 * math.pi)
+
+    return dataclasses.replace(
+        world,
+        name=f"{world.name}_mirrored",
+        description=f"{world.description} (mirrored left-right)" if world.description else "mirrored left-right",
+        walls=tuple(dataclasses.replace(w, start=flip(w.start), end=flip(w.end)) for w in world.walls),
+        obstacles=tuple(dataclasses.replace(o, center=flip(o.center), yaw=-o.yaw) for o in world.obstacles),
+        start_poses=tuple((*flip(p), heading(p[2])) for p in world.start_poses),
+        route=tuple(flip(p) for p in world.route),
+    )
 
 
 def parse_world(data: Any, source: str = "<dict>") -> World:
