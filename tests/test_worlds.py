@@ -161,8 +161,8 @@ def test_mirror_world_shows_the_robot_the_flip_of_every_frame_and_turns_its_ring
     from torchrl_explore.worlds.generate import turns
 
     world = load_world("complex_world")
-    x, y, _ = world.start_poses[0]
-    world = dataclasses.replace(world, start_poses=((x, y, world.start_poses[0][2] + 0.5),))  # a view off the axis
+    x, y, yaw = world.start_poses[0]
+    world = dataclasses.replace(world, start_poses=((x, y, yaw + 0.5),))  # a view off the axis
     mirrored = mirror_world(world)
     back = mirror_world(mirrored)
     for key in ("walls", "obstacles", "start_poses", "route"):

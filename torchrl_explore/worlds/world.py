@@ -7,11 +7,10 @@ problem, so a typo in a user's world never turns into a silent empty corridor.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -165,12 +164,12 @@ def mirror_world(world: World) -> World:
     def heading(yaw):
         return math.remainder(math.pi - yaw, 2 * math.pi)
 
-    return dataclasses.replace(
+    return replace(
         world,
         name=f"{world.name}_mirrored",
         description=f"{world.description} (mirrored left-right)" if world.description else "mirrored left-right",
-        walls=tuple(dataclasses.replace(w, start=flip(w.start), end=flip(w.end)) for w in world.walls),
-        obstacles=tuple(dataclasses.replace(o, center=flip(o.center), yaw=-o.yaw) for o in world.obstacles),
+        walls=tuple(replace(w, start=flip(w.start), end=flip(w.end)) for w in world.walls),
+        obstacles=tuple(replace(o, center=flip(o.center), yaw=-o.yaw) for o in world.obstacles),
         start_poses=tuple((*flip(p), heading(p[2])) for p in world.start_poses),
         route=tuple(flip(p) for p in world.route),
     )
