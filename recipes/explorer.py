@@ -47,7 +47,7 @@ def main(argv=None, on_iteration=None):
 
     # Model: the control Q-network on the features (or end to end on the depth), epsilon-greedy.
     cnn = perception_net(run.perception) if config.finetune_perception else None
-    actor = make_actor(config.hidden, cnn, config.last_action).to(run.device)
+    actor = make_actor(config.hidden, cnn, config.last_action, config.mirror_symmetric).to(run.device)
     policy, greedy = make_exploration_policy(actor, config)
 
     # Replay buffer, DQN loss with Algorithm 1's target, optimiser and learning-rate schedule.

@@ -130,3 +130,67 @@ def test_a_record_whose_deltas_do_not_cover_the_buffer_is_a_clear_error(tmp_path
     record = deltas.save(buffer, first)
     with pytest.raises(ValueError, match="covers .* of the 40 transitions"):
         deltas.load(_buffer(), {**record, "deltas": record["deltas"][1:]})
+
+
+def _steps(t, robots=2, crash_at=None):
+    """One frame per robot: observation t, reward 1 (-50 for robot 0's crash at ``crash_at``)."""
+    crash = torch.tensor([[t == crash_at]] + [[False]] * (robots - 1))
+    return TensorDict({
+        "obs": torch.full((robots,), float(t)),
+        "next": {"obs": torch.full((robots,), t + 1.0), "reward": torch.where(crash, -50.0, 1.0),
+                 "terminated": crash, "truncated": torch.zeros(robots, 1, dtype=torch.bool), "done": crash},
+    }, [robots])
+
+
+def test_n_step_returns_sum_the_next_rewards_and_stop_at_a_crash():
+    from torchrl_explore.control.replay import NStepReturns
+
+    n_step, gamma = NStepReturns(3, 0.5), 0.5
+    out = [n_step(_steps(t, crash_at=3)) for t in range(8)]
+    assert out[:2] == [None, None]  # the first frames wait for their later rewards
+    by_obs = {int(o["obs"][0]): o for o in out if o is not None}  # robot 0's transitions, by their state
+    # s0: three rewards, then s3 (not terminal: bootstraps with gamma^3)
+    assert by_obs[0]["next", "reward"][0].item() == 1 + gamma + gamma**2
+    assert (by_obs[0]["next", "obs"][0].item(), by_obs[0]["steps_to_next_obs"][0].item()) == (3, 3)
+    assert not by_obs[0]["next", "terminated"][0]
+    # s2: its window runs into the crash of step 3: two rewards, the crash frame, terminal (no bootstrap)
+    assert by_obs[2]["next", "reward"][0].item() == 1 + gamma * -50
+    assert by_obs[2]["next", "obs"][0].item() == 4 and by_obs[2]["steps_to_next_obs"][0].item() == 2
+    assert by_obs[2]["next", "terminated"][0] and by_obs[2]["next", "done"][0]
+    # s4 is the next episode's first state: nothing of the crash in it
+    assert by_obs[4]["next", "reward"][0].item() == 1 + gamma + gamma**2 and not by_obs[4]["next", "terminated"][0]
+    # robot 1 never crashes: every window is three steps
+    assert all(o["steps_to_next_obs"][1].item() == 3 for o in out if o is not None)
+    # a batch of another size (a run's last, cut one) is not stored
+    assert n_step(_steps(8, robots=1)) is None
+
+
+def test_n_step_targets_are_what_the_dqn_loss_bootstraps_from():
+    """TorchRL's TD(0) estimator raises gamma to ``steps_to_next_obs``: y = R + gamma^k max Q(s')."""
+    from torchrl_explore.control.config import preset
+    from torchrl_explore.control.loss import make_loss
+    from torchrl_explore.control.network import make_actor
+    from torchrl_explore.control.replay import NStepReturns
+
+    config = preset("paper", n_steps=3)
+    torch.manual_seed(0)
+    actor = make_actor((8, 8, 8))
+    loss_module, _ = make_loss(actor, config)
+    n_step = NStepReturns(config.n_steps, config.gamma)
+    out = None
+    for t in range(6):
+        frames = _steps(t, crash_at=3)
+        g = torch.Generator().manual_seed(t)
+        frames["features"] = torch.rand(2, 64, 15, 20, generator=g)
+        frames["next", "features"] = torch.rand(2, 64, 15, 20, generator=torch.Generator().manual_seed(t + 1))
+        frames["action"] = torch.tensor([1, 1])
+        ready = n_step(frames.exclude("obs", ("next", "obs")))
+        out = ready if ready is not None else out
+    target = loss_module.value_estimator.value_estimate(out.clone())
+    net = actor.module[0].module
+    with torch.no_grad():
+        bootstrap = net(out["next", "features"]).max(-1, keepdim=True).values
+    k = out["steps_to_next_obs"].float().reshape(-1, 1)
+    expected = out["next", "reward"] + config.gamma**k * (~out["next", "terminated"]).float() * bootstrap
+    assert torch.allclose(target, expected, atol=1e-5)
+    assert out["steps_to_next_obs"].tolist() != [1, 1]  # multi-step indeed

@@ -7,10 +7,12 @@ import json
 import pytest
 import torch
 from conftest import train
+from tensordict import TensorDict
 
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.collection import Scale
 from torchrl_explore.control.config import preset
+from torchrl_explore.control.network import actor_input
 from torchrl_explore.control.recipe import load_recipe
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
@@ -97,3 +99,33 @@ def test_a_run_with_the_last_command_as_input_trains_stores_it_and_writes_a_poli
     # A transition holds the command taken before it and, in its next state, the command itself.
     assert torch.equal(stored["next"]["last_action"], stored["action"])
     assert {0, 1, 2, 3} >= set(stored["last_action"].tolist()) and 3 in stored["last_action"].tolist()
+
+
+def test_a_symmetric_n_step_run_stores_n_step_transitions_and_writes_a_symmetric_policy(tmp_path):
+    from torchrl_explore.perception import symmetrize_kernels_
+
+    torch.manual_seed(0)
+    perception = save_checkpoint(tmp_path / "symmetric.pt", symmetrize_kernels_(PerceptionNet()))
+    run = tmp_path / "run"
+    config = preset("tuned", **TINY).replace(n_steps=3, mirror_symmetric=True, last_action=True)
+    assert train(config, "circular_corridor", run, seed=2, perception=perception, scale=BATCHED).iterations == 48
+    stored = torch.load(sorted((run / "replay").glob("delta_*.pt"))[0], weights_only=True)
+    steps = stored["steps_to_next_obs"].flatten()
+    assert set(steps.tolist()) <= {1, 2, 3} and 3 in steps.tolist()
+    # a window shorter than 3 steps ended its episode there
+    assert stored["next"]["done"].flatten()[steps < 3].all()
+    transform, actor, meta = run_folder.load_policy(run / "policy.pt")
+    assert meta["dqn"]["n_steps"] == 3 and run_folder.read_policy_payload(run / "policy.pt")["mirror_symmetric"]
+    # the policy's Q-values of a mirrored frame are its Q-values of the frame, left and right swapped
+    depth = 0.5 + 4 * torch.rand(2, 120, 160)
+    q, q_mirror = (actor(actor_input(actor, transform(TensorDict({"depth": d}, [2]))["features"], last))["action_value"]
+                   for d, last in ((depth, torch.tensor([0, 3])), (depth.flip(-1), torch.tensor([2, 3]))))
+    assert torch.allclose(q, q_mirror[:, [2, 1, 0]], atol=1e-5)
+
+
+def test_n_step_returns_are_refused_where_frames_arrive_out_of_order(tmp_path):
+    with pytest.raises(ValueError, match="n_steps > 1 needs each robot's frames in order"):
+        load_recipe("circular_corridor").main(["--out", str(tmp_path / "x"), "--workers", "2", "--set", "n_steps=3"])
+    with pytest.raises(ValueError, match="n_steps must be a whole number >= 1"):
+        load_recipe("circular_corridor").main(["--out", str(tmp_path / "x"), "--set", "n_steps=0"])
+    assert not (tmp_path / "x").exists()

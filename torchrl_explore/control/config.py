@@ -85,6 +85,19 @@ class DQNConfig:
     the env; at an episode's start :data:`~torchrl_explore.commands.REST`) beside the CNN's
     features. One frame of a 57-degree camera facing a wall does not say which way the corridor
     turns; the command taken while the opening was still in view does. Off in the paper."""
+    mirror_symmetric: bool = False
+    """Make the control network left-right symmetric by construction: Q(s) = g(s) + swap(g(mirror s)),
+    with g the three hidden layers, mirror s the frame's features flipped along their width (and
+    the last command's left and right swapped) and swap exchanging Q(left) and Q(right). Which way
+    round a ring is driven is then never decided by the network's own errors, which otherwise
+    exceed most of the gaps between its Q-values (README, The explorer). It needs a perception CNN
+    whose features of a mirrored frame are its features mirrored (``train-perception
+    --mirror-symmetric``), and frozen features (not with ``finetune_perception``)."""
+    n_steps: int = 1
+    """Returns over this many steps in every target: y = r_t + ... + gamma^(n-1) r_(t+n-1) +
+    gamma^n max_a' Q(s_(t+n), a'), cut at an episode's end (TorchRL's ``MultiStepTransform`` on the
+    way into the replay buffer); 1 is Algorithm 1's one-step target. It needs frames in a fixed
+    order of robots: one simulator or the batched backend."""
     env: dict = field(default_factory=dict)
     """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
 
@@ -98,6 +111,11 @@ class DQNConfig:
         for name in ("iterations", "batch_size", "buffer_size", "q_every", "test_every", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DQNConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.mirror_symmetric and self.finetune_perception:
+            raise ValueError("DQNConfig: mirror_symmetric needs frozen features (the fine-tuned CNN's kernels "
+                             "would not stay symmetric), not finetune_perception")
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
+            raise ValueError(f"DQNConfig.n_steps must be a whole number >= 1, got {self.n_steps!r}")
         if self.expert_margin < 0:
             raise ValueError(f"DQNConfig.expert_margin must be >= 0, got {self.expert_margin}")
         _check_env_options(self.env)

@@ -7,6 +7,7 @@ from tensordict import TensorDictBase
 
 from .config import DQNConfig
 from .loss import EXPERT_KEY, algorithm1_loss
+from .replay import NStepReturns
 
 
 class Learner:
@@ -23,11 +24,19 @@ class Learner:
     def __init__(self, loss_module, optimizer, scheduler, target_updater, buffer, config: DQNConfig):
         self.loss_module, self.optimizer, self.scheduler = loss_module, optimizer, scheduler
         self.target_updater, self.buffer, self.config = target_updater, buffer, config
+        self.n_step = NStepReturns(config.n_steps, config.gamma) if config.n_steps > 1 else None
 
     @property
     def in_keys(self) -> list:
         """What the loss reads of a transition: what the replay buffer needs to keep."""
         return [*self.loss_module.in_keys, *([EXPERT_KEY] if self.config.expert_margin else [])]
+
+    def transitions(self, frames: TensorDictBase) -> TensorDictBase | None:
+        """What the replay buffer keeps of a batch of collected ``frames`` (one per robot, in the
+        same order every call): the keys the loss reads, with ``n_steps`` returns folded in
+        (``None`` while the first n - 1 batches wait for their later rewards)."""
+        kept = frames.select(*self.in_keys)
+        return kept if self.n_step is None else self.n_step(kept)
 
     @property
     def lr(self) -> float:

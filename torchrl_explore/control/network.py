@@ -28,6 +28,8 @@ LAST_ACTION = "last_action"
 """The key of the command taken last, where the control network reads it (``DQNConfig.last_action``)."""
 LAST_ACTION_WIDTH = N_ACTIONS + 1
 """One-hot width of the last command: the three commands and :data:`~torchrl_explore.commands.REST`."""
+MIRRORED_COMMANDS = [2, 1, 0]
+"""Q-values (left, forward, right) of a frame, in the order of its mirror image's."""
 
 
 class ControlNet(nn.Module):
@@ -40,14 +42,19 @@ class ControlNet(nn.Module):
             :data:`~torchrl_explore.commands.REST` at an episode's start), one-hot beside the
             first hidden layer's output: beside the 19,200 features of the first layer's input,
             four more would start with a vanishing share of it.
+        mirror_symmetric: Q(s) = g(s) + swap(g(mirror s)) (``DQNConfig.mirror_symmetric``): the
+            Q-values of a mirrored frame are then exactly the frame's with left and right swapped,
+            for features of a CNN with mirror-symmetric kernels
+            (:func:`~torchrl_explore.perception.symmetrize_kernels_`). Twice the compute.
     """
 
     def __init__(self, hidden: tuple[int, ...] = DQNConfig.hidden, feature_shape=FEATURE_SHAPE,
-                 last_action: bool = False):
+                 last_action: bool = False, mirror_symmetric: bool = False):
         super().__init__()
         self.hidden = tuple(hidden)
         self.feature_shape = tuple(feature_shape)
         self.last_action = last_action
+        self.mirror_symmetric = mirror_symmetric
         layers, width = [], math.prod(feature_shape)
         for i, size in enumerate(hidden):
             layers += [nn.Linear(width + (LAST_ACTION_WIDTH if last_action and i == 1 else 0), size), nn.ReLU()]
@@ -56,6 +63,16 @@ class ControlNet(nn.Module):
         self.mlp = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor, last_action: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.mirror_symmetric:
+            return self._q(features, last_action)
+        # The frame and its mirror image in one pass; a last command of left is a mirrored right.
+        both = torch.stack([features, features.flip(-1)])
+        if last_action is not None:
+            last_action = torch.stack([last_action, torch.where(last_action < N_ACTIONS, 2 - last_action, last_action)])
+        own, mirrored = self._q(both, last_action)
+        return own + mirrored[..., MIRRORED_COMMANDS]
+
+    def _q(self, features: torch.Tensor, last_action: torch.Tensor | None) -> torch.Tensor:
         x = features.flatten(-len(self.feature_shape))
         if not self.last_action:
             return self.mlp(x)
@@ -88,17 +105,20 @@ def action_spec() -> Categorical:
 
 
 def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None,
-               last_action: bool = False) -> QValueActor:
+               last_action: bool = False, mirror_symmetric: bool = False) -> QValueActor:
     """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
 
     Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
     :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
     :class:`~torchrl_explore.transforms.DepthPreprocess` output). With ``last_action`` it also
-    reads :data:`LAST_ACTION` (see :class:`ControlNet`).
+    reads :data:`LAST_ACTION`; ``mirror_symmetric``: see :class:`ControlNet` (frozen features only).
     """
     extra = [LAST_ACTION] if last_action else []
     if perception is None:
-        return QValueActor(ControlNet(hidden, last_action=last_action), in_keys=["features", *extra], spec=action_spec())
+        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric)
+        return QValueActor(net, in_keys=["features", *extra], spec=action_spec())
+    if mirror_symmetric:
+        raise ValueError("mirror_symmetric needs frozen features, not a trainable perception CNN")
     net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action))
     return QValueActor(net, in_keys=["depth", *extra], spec=action_spec())
 

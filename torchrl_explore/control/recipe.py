@@ -184,6 +184,11 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     if config.last_action and scale.workers > 1 and scale.ray is None:
         raise ValueError("last_action needs the policy's last command where the env steps: use one simulator, "
                          "--backend batched or --ray, not --workers N (which applies the transforms to collected data)")
+    if config.n_steps > 1 and not scale.in_process:
+        raise ValueError("n_steps > 1 needs each robot's frames in order: use one simulator or --backend batched, "
+                         "not --workers N or --ray (whose frames arrive from whichever simulator is ready)")
+    if config.mirror_symmetric:
+        _check_mirror_symmetric(perception)
     # The logger creates the folder: only once every option is known to be good, and before the
     # run folder's files, so that an unavailable logger fails before anything is written.
     logger = make_logger(args.logger, out)
@@ -193,6 +198,18 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
                perception=str(perception) if perception is not None else None, resumed=bool(args.resume),
                device=args.device, threads=args.threads, scale=scale, log=MetricLog(logger),
                progress=not args.no_progress, plots=not args.no_plots, logger=args.logger)
+
+
+def _check_mirror_symmetric(perception) -> None:
+    """Refuse ``mirror_symmetric`` on a CNN whose features of a mirrored frame are not its
+    features mirrored: the symmetric network would then mirror the wrong thing."""
+    from ..perception import is_mirror_symmetric
+    from .train_env import perception_net
+
+    if not is_mirror_symmetric(perception_net(perception)):
+        name = perception if perception is not None else "the shipped perception weights"
+        raise ValueError(f"mirror_symmetric needs a perception CNN with left-right symmetric kernels "
+                         f"(train-perception --mirror-symmetric, then --perception FILE); {name} has none")
 
 
 def _keep_layout(args, parser, layout: dict) -> None:

@@ -129,6 +129,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
         "version": POLICY_VERSION,
         "hidden": list(net.hidden),
         "last_action": net.last_action,
+        "mirror_symmetric": net.mirror_symmetric,
         "control": weights,
         "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
                        if tuned is not None else
@@ -156,8 +157,10 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    # Files written before the last-action input have no "last_action": their networks do not read it.
-    actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)))
+    # Files written before the last-action input (or the symmetric network) have no "last_action"
+    # ("mirror_symmetric"): their networks do not read it (are not symmetric).
+    actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)),
+                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)))
     net: ControlNet = control_net(actor)
     try:
         net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))

@@ -91,7 +91,9 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
                     data, simulators = data[:left], simulators[:left]
                 before, state.iteration = state.iteration, state.iteration + data.numel()
                 it = state.iteration
-                buffer.extend(data.select(*learner.in_keys))  # the transitions, as the loss reads them
+                transitions = learner.transitions(data)  # as the loss reads them
+                if transitions is not None:
+                    buffer.extend(transitions)
                 greedy.step(data.numel())
                 _track_episodes(state, data, log, it, simulators)
                 if config.expert_margin:  # the env labels its frames for this loss: how often the robots agree

@@ -11,7 +11,7 @@ from .checkpoint import (
     save_checkpoint,
     shipped_checkpoint,
 )
-from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
+from .model import COMMANDS, PerceptionConfig, PerceptionNet, is_mirror_symmetric, preprocess_depth, symmetrize_kernels_
 from .train import TrainConfig, TrainResult, plot_training, split_by_episode, train_perception
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "PerceptionNet",
     "TrainConfig",
     "TrainResult",
+    "is_mirror_symmetric",
     "load_checkpoint",
     "plot_training",
     "preprocess_depth",
@@ -29,5 +30,6 @@ __all__ = [
     "save_checkpoint",
     "shipped_checkpoint",
     "split_by_episode",
+    "symmetrize_kernels_",
     "train_perception",
 ]

@@ -35,6 +35,9 @@ def add_train_perception_arguments(parser: argparse.ArgumentParser) -> None:
                         help="share of episodes held out for validation")
     parser.add_argument("--balance-classes", action="store_true",
                         help="weight the loss by inverse class frequency (more turn recall, less accuracy)")
+    parser.add_argument("--mirror-symmetric", action="store_true",
+                        help="left-right symmetric conv kernels: a mirrored frame's features are the mirrored "
+                             "features (for the explorer's mirror_symmetric control network)")
     parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
     parser.add_argument("--device", default=_DEFAULTS.device, help="cpu, cuda, ...")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -59,6 +62,7 @@ def train_perception_main(args: argparse.Namespace) -> dict:
     config = TrainConfig(
         epochs=args.epochs, patience=args.patience, batch_size=args.batch_size, lr=args.lr,
         val_fraction=args.val_fraction, seed=args.seed, device=args.device, balance_classes=args.balance_classes,
+        mirror_symmetric=args.mirror_symmetric,
         progress=not args.no_progress,
     )
     # Keep holes as NaN: the CNN's own preprocessing (PerceptionConfig.invalid) decides what

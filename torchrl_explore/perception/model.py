@@ -179,3 +179,30 @@ class PerceptionNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Command logits ``(N, 3)`` (0 left, 1 forward, 2 right); softmax gives the paper's output."""
         return self.head(self.features(x))
+
+
+def _trunk_kernels(net: PerceptionNet) -> list[torch.Tensor]:
+    return [m.weight for m in net.trunk if isinstance(m, nn.Conv2d)]
+
+
+@torch.no_grad()
+def symmetrize_kernels_(net: PerceptionNet) -> PerceptionNet:
+    """Replace every conv kernel of ``net``'s trunk by the mean of itself and its left-right mirror.
+
+    With such kernels the trunk is exactly left-right equivariant: the feature maps of a mirrored
+    frame are the frame's maps mirrored along their width ('same' padding is symmetric, and the
+    widths of every stage are even, as the config requires, so every 2 x 2 pooling window has
+    its mirror image for a window).
+    A control network can then see a frame and its mirror image for the price of one CNN pass
+    (``DQNConfig.mirror_symmetric``). Training keeps the constraint by calling this after every
+    step (``TrainConfig.mirror_symmetric``).
+    """
+    for w in _trunk_kernels(net):
+        w.copy_((w + w.flip(-1)) / 2)
+    return net
+
+
+def is_mirror_symmetric(net: PerceptionNet, atol: float = 1e-6) -> bool:
+    """Whether every conv kernel of ``net``'s trunk equals its left-right mirror (to ``atol``),
+    i.e. whether its features of a mirrored frame are its features mirrored (:func:`symmetrize_kernels_`)."""
+    return all(torch.allclose(w, w.flip(-1), atol=atol) for w in _trunk_kernels(net))

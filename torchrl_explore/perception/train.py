@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from ..fileio import atomic_path
 from .checkpoint import flush_subnormals_
 from .depth_noise import KinectNoise
-from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth
+from .model import COMMANDS, PerceptionConfig, PerceptionNet, preprocess_depth, symmetrize_kernels_
 
 
 @dataclass
@@ -55,6 +55,10 @@ class TrainConfig:
     flip_prob: float = 0.5
     """Probability of mirroring a frame left-right and swapping its label (left <-> right): a
     mirrored corridor calls for the mirrored command."""
+    mirror_symmetric: bool = False
+    """Keep every conv kernel equal to its left-right mirror (projected after each step,
+    :func:`~.model.symmetrize_kernels_`): the features of a mirrored frame are then exactly the
+    mirrored features, which a left-right symmetric control network needs (``DQNConfig.mirror_symmetric``)."""
     seed: int = 0
     """Seeds the split, the initial weights, batching and augmentation (the global RNG is
     restored afterwards)."""
@@ -239,6 +243,8 @@ def train_perception(
         torch.manual_seed(config.seed)
         g = torch.Generator().manual_seed(config.seed)
         model = PerceptionNet(config.model).to(device)
+        if config.mirror_symmetric:
+            symmetrize_kernels_(model)
         optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         n_batches = math.ceil(len(train_idx) / config.batch_size)
         history: list[dict] = []
@@ -259,6 +265,8 @@ def train_perception(
                 # towards 0; a CPU computes with subnormal floats in microcode, many times slower
                 # (README, Perception CNN): flushed, they change nothing above 1e-38.
                 flush_subnormals_([*model.parameters(), *(v for st in optimizer.state.values() for v in st.values())])
+                if config.mirror_symmetric:
+                    symmetrize_kernels_(model)
                 loss_sum += loss.item() * len(batch)
                 correct += (logits.argmax(-1).cpu() == y).sum().item()
                 bar.update()
