@@ -11,7 +11,10 @@ REST = 3
 """The "last command" of a robot that has not moved yet (just placed, or stopped): the batched
 simulator's motion starts from it, and a control network that reads its last command sees it at
 an episode's start."""
+MIRRORED = (RIGHT, FORWARD, LEFT, REST)
+"""Each command's mirror image, by index (left <-> right; forward and rest stay): what a
+left-right mirrored corridor calls for, and what a mirrored frame's label or last command is."""
 TURN_SIGN = {LEFT: 1.0, FORWARD: 0.0, RIGHT: -1.0}
 """Angular speed sign of each command (+ turns left, counter-clockwise seen from above)."""
 
-__all__ = ["COMMANDS", "FORWARD", "LEFT", "REST", "RIGHT", "TURN_SIGN"]
+__all__ = ["COMMANDS", "FORWARD", "LEFT", "MIRRORED", "REST", "RIGHT", "TURN_SIGN"]

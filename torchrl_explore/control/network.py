@@ -18,7 +18,7 @@ from torchrl.data import Categorical
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 
-from ..commands import REST
+from ..commands import MIRRORED, REST
 from ..perception.model import PerceptionNet
 from .config import DQNConfig
 
@@ -28,8 +28,6 @@ LAST_ACTION = "last_action"
 """The key of the command taken last, where the control network reads it (``DQNConfig.last_action``)."""
 LAST_ACTION_WIDTH = N_ACTIONS + 1
 """One-hot width of the last command: the three commands and :data:`~torchrl_explore.commands.REST`."""
-MIRRORED_COMMANDS = [2, 1, 0]
-"""Q-values (left, forward, right) of a frame, in the order of its mirror image's."""
 
 
 class ControlNet(nn.Module):
@@ -68,9 +66,10 @@ class ControlNet(nn.Module):
         # The frame and its mirror image in one pass; a last command of left is a mirrored right.
         both = torch.stack([features, features.flip(-1)])
         if last_action is not None:
-            last_action = torch.stack([last_action, torch.where(last_action < N_ACTIONS, 2 - last_action, last_action)])
+            mirror = torch.as_tensor(MIRRORED, device=last_action.device)
+            last_action = torch.stack([last_action, mirror[last_action.long()]])
         own, mirrored = self._q(both, last_action)
-        return own + mirrored[..., MIRRORED_COMMANDS]
+        return own + mirrored[..., list(MIRRORED[:N_ACTIONS])]
 
     def _q(self, features: torch.Tensor, last_action: torch.Tensor | None) -> torch.Tensor:
         x = features.flatten(-len(self.feature_shape))

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from ..commands import MIRRORED
 from ..fileio import atomic_path
 from .checkpoint import flush_subnormals_
 from .depth_noise import KinectNoise
@@ -157,7 +158,7 @@ def augment(
     if config.flip_prob > 0:
         flip = torch.rand(depth.shape[0], generator=generator, device=depth.device) < config.flip_prob
         depth = torch.where(flip[:, None, None], depth.flip(-1), depth)
-        labels = torch.where(flip, 2 - labels, labels)
+        labels = torch.where(flip, torch.as_tensor(MIRRORED, device=labels.device)[labels], labels)
     return depth, labels
 
 
