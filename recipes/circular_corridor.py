@@ -33,7 +33,7 @@ def main(argv=None, on_iteration=None):
     # perception CNN as a TorchRL transform (features 64x15x20). With workers or Ray the collector
     # builds its own envs from the factory.
     make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception,
-                        scale.backend, scale.envs, run.seed, scale.random_pool,
+                        scale.backend, scale.envs, run.seed, scale.random_pool, scale.hard_worlds,
                         expert=config.expert_margin > 0, last_action=config.last_action)
     env = make_env() if scale.in_process else None
     if env is not None:

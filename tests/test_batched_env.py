@@ -119,6 +119,47 @@ def test_random_worlds_come_from_the_generator_pool():
     assert all(name.startswith("random-") for name in env.world_names)
 
 
+def test_hard_worlds_replays_the_pool_worlds_whose_last_episode_crashed():
+    """hard_worlds=1 starts every pool episode in a world flagged as crashed (every world is, until
+    an episode has run there); an episode that survives clears its world's flag, a crash sets it."""
+    env = BatchedCorridorEnv("random", num_envs=16, random_pool=5, start="route", hard_worlds=1.0,
+                             max_episode_steps=2)
+    assert env.crashed.all()
+    env.crashed[:] = False
+    env.crashed[3] = True
+    td = env.reset()
+    assert set(td["info", "world"].tolist()) == {3}
+    for _ in range(2):  # forward to the time limit: every episode survives
+        td["action"] = torch.ones(16, dtype=torch.long)
+        td = env.step(td)["next"]
+    assert td["truncated"].all() and not td["terminated"].any()
+    assert not env.crashed.any()
+    assert len(set(env.reset()["info", "world"].tolist())) >= 3  # no world flagged: the uniform draw
+
+    crashing = BatchedCorridorEnv("random", num_envs=4, random_pool=5, start="route", no_progress_steps=1)
+    crashing.crashed[:] = False
+    td = crashing.reset()
+    td["action"] = torch.zeros(4, dtype=torch.long)  # one turn step gains no 0.25 m of new ground
+    out = crashing.step(td)["next"]
+    assert out["terminated"].all()
+    assert set(torch.nonzero(crashing.crashed)[:, 0].tolist()) == set(td["info", "world"].tolist())
+
+
+def test_hard_worlds_must_be_a_share_and_goes_with_the_batched_backend():
+    from torchrl_explore.control.collection import Scale
+    from torchrl_explore.control.train_env import TrainEnv
+
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="hard_worlds is a share of episodes, from 0 to 1"):
+            BatchedCorridorEnv("random", random_pool=2, hard_worlds=bad)
+        with pytest.raises(ValueError, match="--hard-worlds is a share of episodes, from 0 to 1"):
+            Scale(backend="batched", envs=2, hard_worlds=bad)
+    with pytest.raises(ValueError, match="--hard-worlds go with --backend batched"):
+        Scale(hard_worlds=0.5)
+    made = TrainEnv("random", None, {}, backend="batched", envs=2, random_pool=2, hard_worlds=0.5).simulator()
+    assert made.hard_worlds == 0.5
+
+
 def test_the_random_pool_is_the_seeds_own_and_never_a_generate_seeds_world():
     """``worlds generate --seed k`` stays unseen: no pool (any seed) holds its world."""
     import numpy as np

@@ -48,13 +48,13 @@ def test_recipe_smoke(recipe, tmp_path, perception):
 def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path, perception):
     """The explorer's own defaults (batched backend, 64 robots) hold unless an option says otherwise."""
     out = tmp_path / "run"
-    result = _run(RECIPES / "explorer.py", *TINY, "--random-pool", "3", "--perception", perception, "--out", out,
-                  "--no-plots")
+    result = _run(RECIPES / "explorer.py", *TINY, "--random-pool", "3", "--hard-worlds", "0.5", "--perception",
+                  perception, "--out", out, "--no-plots")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "trained random: 12 iterations" in result.stdout
     layout = json.loads((out / "config.json").read_text())["layout"]
-    assert (layout["backend"], layout["envs"], layout["updates_per_batch"], layout["random_pool"]) == \
-        ("batched", 64, 4, 3)
+    assert (layout["backend"], layout["envs"], layout["updates_per_batch"], layout["random_pool"],
+            layout["hard_worlds"]) == ("batched", 64, 4, 3, 0.5)
     assert json.loads((out / "config.json").read_text())["dqn"]["batch_size"] == 4  # --set over the explorer preset
     resumed = _run(RECIPES / "explorer.py", "--resume", out, "--iterations", "18", "--random-pool", "3", "--no-plots")
     assert resumed.returncode == 0, resumed.stderr[-2000:]

@@ -86,9 +86,16 @@ class BatchedCorridorEnv(EnvBase):
     (:func:`~torchrl_explore.batched.expert.expert_actions`): labels for the trainer's
     expert-margin loss, which the pybullet env does not give.
 
+    ``hard_worlds`` (0 to 1) is the share of pool episodes that start in a pool world whose last
+    episode crashed (terminated by any rule), or that no episode has visited yet, instead of any
+    pool world: the idea of prioritised level replay (Jiang et al., 2021), in its simplest form.
+    A uniform pool gives the worlds a policy already drives as many episodes as those it crashes
+    in; the rare hard ones (sharp corners, narrow corridors) get few. The flags are this env's
+    own (a new env, or a resumed run, starts with every world unvisited); 0 draws uniformly.
+
     Raises:
-        ValueError: ``num_envs`` < 1, a device that does not exist, or robot / sim settings
-            without a measured ``response``.
+        ValueError: ``num_envs`` < 1, a device that does not exist, ``hard_worlds`` outside
+            [0, 1], or robot / sim settings without a measured ``response``.
         PackError: a world the batched backend cannot represent.
     """
 
@@ -105,6 +112,7 @@ class BatchedCorridorEnv(EnvBase):
         seed: int = 0,
         response=None,
         expert: bool = False,
+        hard_worlds: float = 0.0,
         **overrides,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -116,6 +124,8 @@ class BatchedCorridorEnv(EnvBase):
                              "SimConfig; pass response=calibrate.measure_command_response(robot=..., sim=...)['mean']")
         if random_pool < 1:
             raise ValueError(f"random_pool must be >= 1, got {random_pool!r}")
+        if not 0.0 <= hard_worlds <= 1.0:
+            raise ValueError(f"hard_worlds is a share of episodes, from 0 to 1; got {hard_worlds!r}")
         choices = world_specs(world)
         if not choices:
             raise ValueError("BatchedCorridorEnv needs at least one world")
@@ -134,6 +144,9 @@ class BatchedCorridorEnv(EnvBase):
                                          dtype=torch.float32, device=device)
         self.raycaster = DepthRaycaster(camera, device)
         self.expert = expert
+        self.hard_worlds = float(hard_worlds)
+        # per world: its last episode crashed, or none has run there yet (what hard_worlds draws)
+        self.crashed = torch.ones(len(self.worlds), dtype=torch.bool, device=device)
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(seed)
         self._make_specs(num_envs, len(self.worlds))
@@ -246,10 +259,18 @@ class BatchedCorridorEnv(EnvBase):
         else:
             step_reward = torch.full_like(min_depth, c.step_reward)
         reward = torch.where(terminated, c.crash_reward, step_reward)
+        self._note_outcomes(world, terminated, terminated | truncated)
         return TensorDict({
             "depth": depth, "info": self._info(), "reward": reward[:, None],
             "done": (terminated | truncated)[:, None], "terminated": terminated[:, None], "truncated": truncated[:, None],
         }, batch_size=self.batch_size, device=self.device)
+
+    def _note_outcomes(self, world: torch.Tensor, terminated: torch.Tensor, done: torch.Tensor) -> None:
+        """Record, per world, whether the episode that ended there crashed (any crash among
+        episodes that end in one world at the same step counts)."""
+        ended = torch.zeros_like(self.crashed).index_fill_(0, world[done], True)
+        crashes = torch.zeros(len(self.crashed), device=self.device).index_add_(0, world[done], terminated[done].float())
+        self.crashed = torch.where(ended, crashes > 0, self.crashed)
 
     def _count_new_ground(self) -> None:
         """Grow the (lowest, highest) progress reached by ``no_progress_distance``, else count the step."""
@@ -275,10 +296,17 @@ class BatchedCorridorEnv(EnvBase):
 
     # -- episode starts -------------------------------------------------------------------------
     def _draw_worlds(self, m: int) -> torch.Tensor:
-        """A world per starting episode: a uniform choice, a random choice from the pool."""
+        """A world per starting episode: a uniform choice, a random choice from the pool (with
+        ``hard_worlds``, that share of them among the pool worlds flagged :attr:`crashed`)."""
         choice = self._choices[self._randint(len(self._choices), m)]
         offset, size = self._pool
-        return torch.where(choice >= 0, choice, offset + self._randint(max(size, 1), m))
+        pool = offset + self._randint(max(size, 1), m)
+        if self.hard_worlds > 0 and size:
+            flags = self.crashed[offset:offset + size].float()
+            weights = flags if bool(flags.any()) else torch.ones_like(flags)
+            hard = offset + torch.multinomial(weights, m, replacement=True, generator=self._rng)
+            pool = torch.where(self._rand(m) < self.hard_worlds, hard, pool)
+        return torch.where(choice >= 0, choice, pool)
 
     def _draw_starts(self, world: torch.Tensor) -> torch.Tensor:
         """Start poses (M, 3) by the config's start mode, away from walls and obstacles."""

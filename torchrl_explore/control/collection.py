@@ -62,6 +62,8 @@ class Scale:
             pybullet layouts make one per frame).
         random_pool: random worlds the batched backend draws from for ``"random"`` (made when
             the env is built; the pybullet env makes a new one per episode instead).
+        hard_worlds: share of the batched backend's pool episodes that start in a pool world
+            whose last episode crashed (or not yet visited); 0 draws them uniformly.
     """
 
     workers: int = 1
@@ -71,19 +73,23 @@ class Scale:
     envs: int = 1
     updates_per_batch: int = 1
     random_pool: int = 64
+    hard_worlds: float = 0.0
 
     def __post_init__(self):
         for name in ("workers", "envs_per_worker", "envs", "updates_per_batch", "random_pool"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
+        if isinstance(self.hard_worlds, bool) or not isinstance(self.hard_worlds, (int, float)) \
+                or not 0 <= self.hard_worlds <= 1:
+            raise ValueError(f"--hard-worlds is a share of episodes, from 0 to 1; got {self.hard_worlds!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.backend == "batched" and (self.workers > 1 or self.ray is not None):
             raise ValueError("--backend batched steps all its robots in this process: use --envs N, not --workers or --ray")
         if self.backend == "pybullet" and (self.envs > 1 or self.updates_per_batch > 1
-                                           or self.random_pool != Scale.random_pool):
-            raise ValueError("--envs, --updates-per-batch and --random-pool go with --backend batched; pybullet "
+                                           or self.random_pool != Scale.random_pool or self.hard_worlds):
+            raise ValueError("--envs, --updates-per-batch, --random-pool and --hard-worlds go with --backend batched; pybullet "
                              "simulators scale with --workers (and draw a new random world every episode)")
         if self.ray is not None:
             try:

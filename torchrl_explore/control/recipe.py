@@ -142,6 +142,10 @@ def build_parser(world: str, default_preset: str, description: str, **defaults) 
     parser.add_argument("--random-pool", type=int, default=Scale.random_pool, metavar="W",
                         help="random worlds made for --world random on the batched backend, seeded by --seed "
                              "(default %(default)s; pybullet makes a new one every episode)")
+    parser.add_argument("--hard-worlds", type=float, default=Scale.hard_worlds, metavar="P",
+                        help="share of the pool's episodes (batched backend) that start in a pool world whose last "
+                             "episode crashed, or that no episode has visited, rather than in any pool world: more "
+                             "practice where the policy fails (default %(default)s: uniform)")
     parser.set_defaults(**defaults)
     return parser
 
@@ -159,7 +163,7 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     if saved is not None:
         _keep_layout(args, parser, saved.get("layout") or {})
     scale = Scale(args.workers, args.ray, args.envs_per_worker, args.backend, args.envs, args.updates_per_batch,
-                  args.random_pool)
+                  args.random_pool, args.hard_worlds)
     _check_device(args.device)
     if saved is not None:
         out = Path(args.resume)

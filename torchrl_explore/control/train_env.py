@@ -39,6 +39,8 @@ class TrainEnv:
         envs: robots of the batched backend.
         seed: seeds the batched backend's pool of random worlds (the run's seed).
         random_pool: random worlds in that pool.
+        hard_worlds: share of the pool's episodes started in a world whose last episode crashed
+            (:class:`~torchrl_explore.batched.BatchedCorridorEnv`'s ``hard_worlds``).
         expert: the batched backend labels every frame with the expert's command (for the
             config's ``expert_margin`` loss).
         last_action: the transform also writes the command taken last (TorchRL's
@@ -56,13 +58,15 @@ class TrainEnv:
     envs: int = 1
     seed: int = 0
     random_pool: int = 64
+    hard_worlds: float = 0.0
     expert: bool = False
     last_action: bool = False
 
     def simulator(self) -> EnvBase:
         if self.backend == "batched":
             return BatchedCorridorEnv(self.world, num_envs=self.envs, device=self.device, seed=self.seed,
-                                      random_pool=self.random_pool, expert=self.expert, **self.overrides)
+                                      random_pool=self.random_pool, hard_worlds=self.hard_worlds, expert=self.expert,
+                                      **self.overrides)
         return make_gym_env(self.world, device=self.device, **self.overrides)
 
     def transform(self):
