@@ -168,6 +168,7 @@ def test_mirror_world_shows_the_robot_the_flip_of_every_frame_and_turns_its_ring
     for key in ("walls", "obstacles", "start_poses", "route"):
         np.testing.assert_allclose(np.array(_numbers(back.to_dict()[key])), np.array(_numbers(world.to_dict()[key])),
                                    atol=1e-9)
+    assert mirrored.source == f"{world.source} (mirrored)" and back.source.endswith("(mirrored) (mirrored)")
     route, route_m = np.array(world.route), np.array(mirrored.route)
     assert world.loop and np.sign(turns(route).sum()) == -np.sign(turns(route_m).sum())
 

@@ -172,6 +172,7 @@ def mirror_world(world: World) -> World:
         obstacles=tuple(replace(o, center=flip(o.center), yaw=-o.yaw) for o in world.obstacles),
         start_poses=tuple((*flip(p), heading(p[2])) for p in world.start_poses),
         route=tuple(flip(p) for p in world.route),
+        source=f"{world.source} (mirrored)",  # an error about the image must not name the file as it is
     )
 
 
