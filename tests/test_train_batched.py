@@ -49,10 +49,10 @@ def test_a_batched_run_trains_k_steps_per_batch_and_resumes(tmp_path, perception
 def test_batched_options_are_checked_before_any_run_folder(tmp_path):
     recipe = load_recipe("circular_corridor")
     out = ["--out", str(tmp_path / "x")]
-    with pytest.raises(ValueError, match="--envs, --updates-per-batch and --random-pool go with --backend batched"):
-        recipe.main(["--envs", "4", *out])
-    with pytest.raises(ValueError, match="--random-pool go with --backend batched"):
-        recipe.main(["--random-pool", "500", *out])
+    for pybullet_cannot in (["--envs", "4"], ["--random-pool", "500"], ["--hard-worlds", "0.5"]):
+        with pytest.raises(ValueError, match="--envs, --updates-per-batch, --random-pool and --hard-worlds go with "
+                                             "--backend batched"):
+            recipe.main([*pybullet_cannot, *out])
     with pytest.raises(ValueError, match="use --envs N, not --workers or --ray"):
         recipe.main(["--backend", "batched", "--workers", "2", *out])
     with pytest.raises(ValueError, match="--envs must be a whole number >= 1"):
