@@ -136,7 +136,8 @@ def test_hard_worlds_replays_the_pool_worlds_whose_last_episode_crashed():
     assert not env.crashed.any()
     assert len(set(env.reset()["info", "world"].tolist())) >= 3  # no world flagged: the uniform draw
 
-    crashing = BatchedCorridorEnv("random", num_envs=4, random_pool=5, start="route", no_progress_steps=1)
+    crashing = BatchedCorridorEnv("random", num_envs=4, random_pool=5, start="route", hard_worlds=0.5,
+                                  no_progress_steps=1)
     crashing.crashed[:] = False
     td = crashing.reset()
     td["action"] = torch.zeros(4, dtype=torch.long)  # one turn step gains no 0.25 m of new ground

@@ -91,7 +91,8 @@ class BatchedCorridorEnv(EnvBase):
     pool world: the idea of prioritised level replay (Jiang et al., 2021), in its simplest form.
     A uniform pool gives the worlds a policy already drives as many episodes as those it crashes
     in; the rare hard ones (sharp corners, narrow corridors) get few. The flags are this env's
-    own (a new env, or a resumed run, starts with every world unvisited); 0 draws uniformly.
+    own (a new env, or a resumed run, starts with every world unvisited) and kept only while
+    ``hard_worlds`` > 0; 0 draws uniformly.
 
     Raises:
         ValueError: ``num_envs`` < 1, a device that does not exist, ``hard_worlds`` outside
@@ -145,7 +146,8 @@ class BatchedCorridorEnv(EnvBase):
         self.raycaster = DepthRaycaster(camera, device)
         self.expert = expert
         self.hard_worlds = float(hard_worlds)
-        # per world: its last episode crashed, or none has run there yet (what hard_worlds draws)
+        # per world: its last episode crashed, or none has run there yet (what hard_worlds draws;
+        # kept only with hard_worlds > 0, off the step's path otherwise)
         self.crashed = torch.ones(len(self.worlds), dtype=torch.bool, device=device)
         self._rng = torch.Generator(device=device)
         self._rng.manual_seed(seed)
@@ -259,7 +261,8 @@ class BatchedCorridorEnv(EnvBase):
         else:
             step_reward = torch.full_like(min_depth, c.step_reward)
         reward = torch.where(terminated, c.crash_reward, step_reward)
-        self._note_outcomes(world, terminated, terminated | truncated)
+        if self.hard_worlds > 0:
+            self._note_outcomes(world, terminated, terminated | truncated)
         return TensorDict({
             "depth": depth, "info": self._info(), "reward": reward[:, None],
             "done": (terminated | truncated)[:, None], "terminated": terminated[:, None], "truncated": truncated[:, None],
@@ -267,10 +270,12 @@ class BatchedCorridorEnv(EnvBase):
 
     def _note_outcomes(self, world: torch.Tensor, terminated: torch.Tensor, done: torch.Tensor) -> None:
         """Record, per world, whether the episode that ended there crashed (any crash among
-        episodes that end in one world at the same step counts)."""
-        ended = torch.zeros_like(self.crashed).index_fill_(0, world[done], True)
-        crashes = torch.zeros(len(self.crashed), device=self.device).index_add_(0, world[done], terminated[done].float())
-        self.crashed = torch.where(ended, crashes > 0, self.crashed)
+        episodes that end in one world at the same step counts). Counts by world, without a
+        boolean index, so a GPU step does not wait on the host."""
+        def per_world(robots: torch.Tensor) -> torch.Tensor:
+            return torch.zeros(len(self.crashed), device=self.device).index_add_(0, world, robots.float()) > 0
+
+        self.crashed = torch.where(per_world(done), per_world(terminated), self.crashed)
 
     def _count_new_ground(self) -> None:
         """Grow the (lowest, highest) progress reached by ``no_progress_distance``, else count the step."""
