@@ -33,14 +33,15 @@ def main(argv=None, on_iteration=None):
     # builds its own envs from the factory.
     make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception,
                         scale.backend, scale.envs, run.seed, scale.random_pool, scale.hard_worlds,
-                        expert=config.expert_margin > 0, last_action=config.last_action)
+                        expert=config.expert_margin > 0, last_action=config.last_action,
+                        history=config.history)
     env = make_env() if scale.in_process else None
     if env is not None:
         env.set_seed(run.seed)
 
     # Model: the control Q-network on the features (or end to end on the depth), epsilon-greedy.
     cnn = perception_net(run.perception) if config.finetune_perception else None
-    actor = make_actor(config.hidden, cnn, config.last_action, config.mirror_symmetric).to(run.device)
+    actor = make_actor(config.hidden, cnn, config.last_action, config.mirror_symmetric, config.history).to(run.device)
     policy, greedy = make_exploration_policy(actor, config)
 
     # Replay buffer, DQN loss with Algorithm 1's target, optimiser and learning-rate schedule.

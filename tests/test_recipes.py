@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.envs import EnvConfig
 from torchrl_explore.perception.checkpoint import save_checkpoint
@@ -49,7 +50,7 @@ def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path, perception)
     """The explorer's own defaults (batched backend, 64 robots) hold unless an option says otherwise."""
     out = tmp_path / "run"
     result = _run(RECIPES / "explorer.py", *TINY, "--random-pool", "3", "--hard-worlds", "0.5", "--perception",
-                  perception, "--out", out, "--no-plots")
+                  perception, "--out", out, "--no-plots", "--set", "history=[2,4]")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "trained random: 12 iterations" in result.stdout
     layout = json.loads((out / "config.json").read_text())["layout"]
@@ -59,6 +60,8 @@ def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path, perception)
     resumed = _run(RECIPES / "explorer.py", "--resume", out, "--iterations", "18", "--random-pool", "3", "--no-plots")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "trained random: 18 iterations" in resumed.stdout
+    _, actor, meta = run_folder.load_policy(out / "policy.pt")  # the memory the recipe trained with
+    assert actor.in_keys == ["features", "history"] and tuple(meta["dqn"]["history"]) == (2, 4)
 
 
 def test_recipe_rejects_unknown_options(tmp_path):
@@ -78,9 +81,10 @@ def test_recipe_rejects_unknown_options(tmp_path):
     result = _run(RECIPES / "straight_corridor.py", "--set", "expert_margin=1.0", "--out", tmp_path / "x")
     assert result.returncode == 2 and "expert_margin needs --backend batched" in result.stderr
     assert not (tmp_path / "x").exists()
-    result = _run(RECIPES / "straight_corridor.py", "--set", "last_action=true", "--workers", "2", "--out", tmp_path / "x")
-    assert result.returncode == 2 and "last_action needs the policy's last command where the env steps" in result.stderr
-    assert not (tmp_path / "x").exists()
+    for memory in ("last_action=true", "history=[8]"):
+        result = _run(RECIPES / "straight_corridor.py", "--set", memory, "--workers", "2", "--out", tmp_path / "x")
+        assert result.returncode == 2 and "last_action and history need the policy's memory where the env steps" in result.stderr
+        assert not (tmp_path / "x").exists()
 
 
 def test_a_bad_env_option_is_refused_by_the_config_itself():

@@ -20,6 +20,11 @@ On someone else's env, name its depth key (and keep its other keys untouched)::
 On a batched env put the CNN on the outer env, so that it runs once on the whole batch::
 
     env = TransformedEnv(ParallelEnv(4, make_env), make_perception_transform("perception.pt"))
+
+A memory of earlier frames, for a control network that reads them (``history`` 3 x 64 x 3 x 4:
+the features 8, 16 and 24 steps back, averaged over 5 x 5 cells)::
+
+    env = TransformedEnv(their_env, Compose(make_perception_transform(), make_history_transform((8, 16, 24))))
 """
 
 from __future__ import annotations
@@ -28,14 +33,16 @@ import os
 
 import torch
 from tensordict import TensorDictBase
+from torch import nn
 from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
-from torchrl.envs.transforms import Compose, Transform
+from torchrl.envs.transforms import CatFrames, Compose, Transform, UnsqueezeTransform
 
 from .compat import apply_to_composite, set_missing_tolerance
 from .perception.checkpoint import load_checkpoint, shipped_checkpoint
 from .perception.model import PerceptionConfig, PerceptionNet, preprocess_depth
 
-__all__ = ["DepthPreprocess", "PerceptionTransform", "make_perception_transform"]
+__all__ = ["DepthPreprocess", "PerceptionTransform", "PoolFeatures", "SelectFrames", "make_history_transform",
+           "make_perception_transform", "pool_features"]
 
 
 def _check_trailing_shape(who: str, keys, shape: torch.Size, expected: tuple[int, ...], hint: str) -> None:
@@ -257,4 +264,115 @@ def make_perception_transform(
     return Compose(
         DepthPreprocess(model.config, in_keys=[in_key]),
         PerceptionTransform(model, in_keys=[in_key], out_keys=[out_key], del_keys=del_keys),
+    )
+
+
+HISTORY_POOL = 5
+"""Earlier frames are remembered as their feature maps averaged over 5 x 5 cells, 64 x 3 x 4 (768
+numbers, against 19,200): where the walls were, not their detail, is what a turn needs later."""
+
+
+def pool_features(features: torch.Tensor, kernel: int = HISTORY_POOL) -> torch.Tensor:
+    """Feature maps ``(..., C, H, W)`` -> their ``kernel`` x ``kernel`` averages ``(..., C, H/k, W/k)``.
+
+    The cells tile the maps exactly (15 x 20 by 5), so the average of a mirrored map is the
+    mirrored average: a mirror-symmetric control network can flip the pooled maps as it flips
+    the full ones.
+    """
+    *lead, c, h, w = features.shape
+    if h % kernel or w % kernel:
+        raise ValueError(f"pool_features: {h} x {w} maps do not split into {kernel} x {kernel} cells")
+    pooled = nn.functional.avg_pool2d(features.reshape(-1, c, h, w), kernel)
+    return pooled.reshape(*lead, c, h // kernel, w // kernel)
+
+
+class PoolFeatures(Transform):
+    """Feature maps ``(..., C, H, W)`` -> :func:`pool_features` ``(..., C, H/k, W/k)``, on step and reset.
+
+    Args:
+        kernel: cell size.
+        in_keys: feature entries; default ``["features"]``.
+        out_keys: where to write; default ``["pooled"]``.
+    """
+
+    def __init__(self, kernel: int = HISTORY_POOL, in_keys: list | None = None, out_keys: list | None = None):
+        super().__init__(in_keys=["features"] if in_keys is None else in_keys,
+                         out_keys=["pooled"] if out_keys is None else out_keys)
+        self.kernel = kernel
+
+    def _apply_transform(self, features: torch.Tensor) -> torch.Tensor:
+        return pool_features(features, self.kernel)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        with set_missing_tolerance(self, True):
+            return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        observation_spec = observation_spec.clone()
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            if in_key in observation_spec.keys(True, True):
+                spec = observation_spec[in_key]
+                shape = pool_features(torch.zeros(spec.shape[-3:]), self.kernel).shape
+                observation_spec[out_key] = Unbounded(shape=(*spec.shape[:-3], *shape), dtype=spec.dtype,
+                                                      device=spec.device)
+        return observation_spec
+
+
+class SelectFrames(Transform):
+    """Keeps some frames of a stack ``(..., N, C, H, W)`` (TorchRL's ``CatFrames`` output), on step and reset.
+
+    Args:
+        indices: the frames to keep, in that order (0 = the oldest of the stack).
+        in_keys: stacked entries; written in place unless ``out_keys`` says otherwise.
+    """
+
+    def __init__(self, indices, in_keys: list, out_keys: list | None = None):
+        super().__init__(in_keys=in_keys, out_keys=in_keys if out_keys is None else out_keys)
+        self.indices = list(indices)
+
+    def _apply_transform(self, stack: torch.Tensor) -> torch.Tensor:
+        return stack[..., self.indices, :, :, :]
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        with set_missing_tolerance(self, True):
+            return self._call(tensordict_reset)
+
+    @apply_to_composite
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        shape = list(observation_spec.shape)
+        shape[-4] = len(self.indices)
+        return Unbounded(shape=shape, dtype=observation_spec.dtype, device=observation_spec.device)
+
+
+def check_history_steps(steps) -> tuple[int, ...]:
+    """``steps`` as a tuple of whole numbers >= 1 in increasing order, or a ValueError naming them."""
+    if isinstance(steps, (str, bytes)) or not hasattr(steps, "__iter__"):
+        raise ValueError(f"history steps must be a list of steps back, e.g. [8, 16, 24], got {steps!r}")
+    steps = tuple(steps)
+    if any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in steps) or list(steps) != sorted(set(steps)):
+        raise ValueError(f"history steps must be whole numbers >= 1 in increasing order, got {list(steps)}")
+    return steps
+
+
+def make_history_transform(steps, in_key="features", out_key="history") -> Compose:
+    """The features of frames ``steps`` steps back, pooled (:func:`pool_features`): ``(..., len(steps),
+    64, 3, 4)`` under ``out_key``, the frame ``steps[0]`` back first.
+
+    TorchRL's ``CatFrames`` keeps the last ``max(steps) + 1`` pooled frames of every sub-env (filled
+    with the first frame at an episode's start, as if the robot had stood there) and
+    :class:`SelectFrames` keeps the ones asked for. It needs the env's steps in order, so it goes
+    on the env, after the perception transform.
+
+    Raises:
+        ValueError: ``steps`` is empty or not increasing whole numbers >= 1.
+    """
+    steps = check_history_steps(steps)
+    if not steps:
+        raise ValueError("make_history_transform needs at least one step back")
+    span = steps[-1] + 1
+    return Compose(
+        PoolFeatures(in_keys=[in_key], out_keys=[out_key]),
+        UnsqueezeTransform(-4, in_keys=[out_key]),
+        CatFrames(span, dim=-4, in_keys=[out_key]),
+        SelectFrames([span - 1 - s for s in steps], in_keys=[out_key]),
     )

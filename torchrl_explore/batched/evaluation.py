@@ -15,17 +15,22 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..commands import REST
 from ..control.evaluation import Episode, GreedyPolicy
+from ..control.memory import FeatureHistory
 from ..control.network import actor_input
 from .env import CAUSES, BatchedCorridorEnv
 
 
 @torch.no_grad()
-def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None) -> torch.Tensor:
+def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None,
+                   history: FeatureHistory | None = None) -> torch.Tensor:
     """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor
-    (which may read each robot's ``last_action`` (N,) too; ``None``: every robot at rest)."""
+    (which may read each robot's ``last_action`` (N,) too, ``None``: every robot at rest; and
+    earlier frames, kept in ``history`` (:meth:`GreedyPolicy.new_history`), which this frame
+    joins; ``None``: none before this one)."""
     td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
+    x = td[policy.key]
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return policy.actor(actor_input(policy.actor, td[policy.key], last_action))["action"]
+        return policy.actor(actor_input(policy.actor, x, last_action, history(x) if history is not None else None))["action"]
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
@@ -53,8 +58,9 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     end = td["info"].clone()
     paths = [td["info", "pose"][:, :2].cpu()]
     last_action = torch.full((episodes,), REST, device=env.device)
+    history = policy.new_history()
     for _ in range(max_steps):
-        td["action"] = last_action = greedy_actions(policy, td["depth"], last_action)
+        td["action"] = last_action = greedy_actions(policy, td["depth"], last_action, history)
         out = env.step(td)["next"]
         score += torch.where(running, out["reward"][:, 0], 0.0)
         steps += running.long()

@@ -214,7 +214,7 @@ def checkpoint_policy(checkpoint: str | Path, dst: str | Path, half: bool = True
     saved = run_folder.read_config(out)
     config, perception = DQNConfig(**saved["dqn"]), saved["perception"]
     actor = make_actor(config.hidden, perception_net(perception) if config.finetune_perception else None,
-                       config.last_action, config.mirror_symmetric)
+                       config.last_action, config.mirror_symmetric, config.history)
     actor.load_state_dict(state["actor"])
     return run_folder.save_policy(out, actor, config, perception, run_folder.world_label(run_folder.read_worlds(out)),
                                   half=half, path=Path(dst))

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import EnvConfig
+from ..transforms import check_history_steps
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,13 @@ class DQNConfig:
     exceed most of the gaps between its Q-values (README, The explorer). It needs a perception CNN
     whose features of a mirrored frame are its features mirrored (``train-perception
     --mirror-symmetric``), and frozen features (not with ``finetune_perception``)."""
+    history: tuple[int, ...] = ()
+    """Give the control network the CNN's features of the frames this many steps back as well
+    (e.g. ``(8, 16, 24)``: about 3 m of driving), averaged over 5 x 5 cells (64 x 3 x 4 each;
+    TorchRL's ``CatFrames`` on the env, :func:`~torchrl_explore.transforms.make_history_transform`),
+    beside the current frame's. At a corner sharper than about 75 degrees the way on has left
+    the 57-degree view before the turn must start; frames a few metres back still show it.
+    Empty (no memory) in the paper. Frozen features only (not with ``finetune_perception``)."""
     n_steps: int = 1
     """Returns over this many steps in every target: y = r_t + ... + gamma^(n-1) r_(t+n-1) +
     gamma^n max_a' Q(s_(t+n), a'), cut at an episode's end (TorchRL's ``MultiStepTransform`` on the
@@ -116,6 +124,10 @@ class DQNConfig:
                              "would not stay symmetric), not finetune_perception")
         if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
             raise ValueError(f"DQNConfig.n_steps must be a whole number >= 1, got {self.n_steps!r}")
+        object.__setattr__(self, "history", check_history_steps(self.history))  # a list from config.json
+        if self.history and self.finetune_perception:
+            raise ValueError("DQNConfig: history needs frozen features (the remembered features of a trained CNN "
+                             "would go stale), not finetune_perception")
         if self.expert_margin < 0:
             raise ValueError(f"DQNConfig.expert_margin must be >= 0, got {self.expert_margin}")
         _check_env_options(self.env)

@@ -18,21 +18,24 @@ from ..commands import REST
 from ..envs import CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 from ..worlds import RANDOM_WORLDS, load_world
-from .network import actor_input
+from .memory import FeatureHistory
+from .network import actor_input, control_net
 
 
 class GreedyPolicy:
     """Depth frame -> command, through the perception transform and the greedy Q-value actor.
 
     An actor that also reads the command taken last (``DQNConfig.last_action``) is given the one
-    this policy returned last: :meth:`rest` puts it back to
-    :data:`~torchrl_explore.commands.REST`, as at the start of an episode or after a stop.
+    this policy returned last, one that reads earlier frames (``DQNConfig.history``) the frames
+    this policy was given: :meth:`rest` forgets both (the command back to
+    :data:`~torchrl_explore.commands.REST`), as at the start of an episode or after a stop.
 
     Args:
         perception: the transform that makes the actor's input from a ``depth`` frame: the
             Compose of :func:`~torchrl_explore.transforms.make_perception_transform`, or for an
             end-to-end actor just :class:`~torchrl_explore.transforms.DepthPreprocess`.
-        actor: a Q-value actor; it reads ``features`` or ``depth``, and maybe ``last_action``.
+        actor: a Q-value actor; it reads ``features`` or ``depth``, and maybe ``last_action`` and
+            ``history``.
     """
 
     def __init__(self, perception, actor):
@@ -40,10 +43,18 @@ class GreedyPolicy:
         self.actor = actor
         self.key = actor.in_keys[0]
         self.last_action = REST
+        self.history = self.new_history()
+
+    def new_history(self) -> FeatureHistory | None:
+        """An empty memory of earlier frames for this policy's network (``None``: it reads none)."""
+        steps = control_net(self.actor).history
+        return FeatureHistory(steps) if steps else None
 
     def rest(self) -> None:
-        """The robot is at rest: the next command follows none."""
+        """The robot is at rest: the next command follows none, and the next frame is the first."""
         self.last_action = REST
+        if self.history is not None:
+            self.history.reset()
 
     @torch.no_grad()
     def features(self, depth: np.ndarray) -> torch.Tensor:
@@ -52,8 +63,10 @@ class GreedyPolicy:
 
     @torch.no_grad()
     def act(self, depth: np.ndarray) -> TensorDict:
-        """The actor's output (``action``, ``action_value``) for one frame; remembers the command."""
-        td = actor_input(self.actor, self.features(depth), self.last_action)
+        """The actor's output (``action``, ``action_value``) for one frame; remembers the command (and the frame)."""
+        x = self.features(depth)
+        history = self.history(x[None])[0] if self.history is not None else None
+        td = actor_input(self.actor, x, self.last_action, history)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = self.actor(td)
         self.last_action = int(td["action"])

@@ -20,6 +20,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 
 from ..commands import MIRRORED, REST
 from ..perception.model import PerceptionNet
+from ..transforms import pool_features
 from .config import DQNConfig
 
 FEATURE_SHAPE = (64, 15, 20)
@@ -28,6 +29,13 @@ LAST_ACTION = "last_action"
 """The key of the command taken last, where the control network reads it (``DQNConfig.last_action``)."""
 LAST_ACTION_WIDTH = N_ACTIONS + 1
 """One-hot width of the last command: the three commands and :data:`~torchrl_explore.commands.REST`."""
+HISTORY = "history"
+"""The key of the earlier frames' pooled features, where the control network reads them (``DQNConfig.history``)."""
+
+
+def memory_keys(last_action: bool, history) -> list[str]:
+    """The actor's in keys after the features: what a network of these options reads besides the frame."""
+    return [LAST_ACTION] * bool(last_action) + [HISTORY] * bool(history)
 
 
 class ControlNet(nn.Module):
@@ -44,35 +52,49 @@ class ControlNet(nn.Module):
             Q-values of a mirrored frame are then exactly the frame's with left and right swapped,
             for features of a CNN with mirror-symmetric kernels
             (:func:`~torchrl_explore.perception.symmetrize_kernels_`). Twice the compute.
+        history: the network also reads the pooled features of the frames this many steps back
+            (``history``, (..., len(history), 64, 3, 4), :func:`~torchrl_explore.transforms.make_history_transform`),
+            beside the features in the first layer's input (``DQNConfig.history``).
+
+    The extra inputs come after the features in the order ``last_action``, ``history``
+    (:func:`memory_keys`), as the actor's in keys give them.
     """
 
     def __init__(self, hidden: tuple[int, ...] = DQNConfig.hidden, feature_shape=FEATURE_SHAPE,
-                 last_action: bool = False, mirror_symmetric: bool = False):
+                 last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = ()):
         super().__init__()
         self.hidden = tuple(hidden)
         self.feature_shape = tuple(feature_shape)
         self.last_action = last_action
         self.mirror_symmetric = mirror_symmetric
-        layers, width = [], math.prod(feature_shape)
+        self.history = tuple(history)
+        pooled = math.prod(pool_features(torch.zeros(self.feature_shape)).shape)
+        layers, width = [], math.prod(feature_shape) + len(self.history) * pooled
         for i, size in enumerate(hidden):
             layers += [nn.Linear(width + (LAST_ACTION_WIDTH if last_action and i == 1 else 0), size), nn.ReLU()]
             width = size
         layers.append(nn.Linear(width, N_ACTIONS))
         self.mlp = nn.Sequential(*layers)
 
-    def forward(self, features: torch.Tensor, last_action: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, *memory: torch.Tensor) -> torch.Tensor:
+        last_action = memory[0] if self.last_action else None
+        history = memory[-1] if self.history else None
         if not self.mirror_symmetric:
-            return self._q(features, last_action)
+            return self._q(features, last_action, history)
         # The frame and its mirror image in one pass; a last command of left is a mirrored right.
         both = torch.stack([features, features.flip(-1)])
         if last_action is not None:
             mirror = torch.as_tensor(MIRRORED, device=last_action.device)
             last_action = torch.stack([last_action, mirror[last_action.long()]])
-        own, mirrored = self._q(both, last_action)
+        if history is not None:
+            history = torch.stack([history, history.flip(-1)])
+        own, mirrored = self._q(both, last_action, history)
         return own + mirrored[..., list(MIRRORED[:N_ACTIONS])]
 
-    def _q(self, features: torch.Tensor, last_action: torch.Tensor | None) -> torch.Tensor:
+    def _q(self, features: torch.Tensor, last_action: torch.Tensor | None, history: torch.Tensor | None) -> torch.Tensor:
         x = features.flatten(-len(self.feature_shape))
+        if history is not None:
+            x = torch.cat([x, history.flatten(-len(self.feature_shape) - 1)], -1)
         if not self.last_action:
             return self.mlp(x)
         x = self.mlp[:2](x)
@@ -92,10 +114,10 @@ class EndToEndNet(nn.Module):
         self.perception = perception.train().requires_grad_(True)
         self.control = control
 
-    def forward(self, depth: torch.Tensor, *last_action: torch.Tensor) -> torch.Tensor:
+    def forward(self, depth: torch.Tensor, *memory: torch.Tensor) -> torch.Tensor:
         lead = depth.shape[:-3]
         features = self.perception.features(depth.reshape(-1, *depth.shape[-3:]))
-        return self.control(features.reshape(*lead, *features.shape[1:]), *last_action)
+        return self.control(features.reshape(*lead, *features.shape[1:]), *memory)
 
 
 def action_spec() -> Categorical:
@@ -104,32 +126,41 @@ def action_spec() -> Categorical:
 
 
 def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None,
-               last_action: bool = False, mirror_symmetric: bool = False) -> QValueActor:
+               last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = ()) -> QValueActor:
     """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
 
     Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
     :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
     :class:`~torchrl_explore.transforms.DepthPreprocess` output). With ``last_action`` it also
-    reads :data:`LAST_ACTION`; ``mirror_symmetric``: see :class:`ControlNet` (frozen features only).
+    reads :data:`LAST_ACTION`, with ``history`` :data:`HISTORY`; ``mirror_symmetric`` and
+    ``history``: see :class:`ControlNet` (frozen features only).
     """
-    extra = [LAST_ACTION] if last_action else []
+    extra = memory_keys(last_action, history)
     if perception is None:
-        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric)
+        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric, history=history)
         return QValueActor(net, in_keys=["features", *extra], spec=action_spec())
-    if mirror_symmetric:
-        raise ValueError("mirror_symmetric needs frozen features, not a trainable perception CNN")
+    for option, value in (("mirror_symmetric", mirror_symmetric), ("history", history)):
+        if value:
+            raise ValueError(f"{option} needs frozen features, not a trainable perception CNN")
     net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action))
     return QValueActor(net, in_keys=["depth", *extra], spec=action_spec())
 
 
-def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor | int | None = None) -> TensorDict:
+def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor | int | None = None,
+                history: torch.Tensor | None = None) -> TensorDict:
     """What ``actor`` reads, for ``x`` (features or a preprocessed frame, batch dims first): ``x``
     under its first in key and, for an actor that reads its last command, ``last_action``
-    (``None``: every robot at rest)."""
+    (``None``: every robot at rest), for one that reads earlier frames, ``history`` (``None``:
+    the frame's own, as at an episode's start)."""
     td = TensorDict({actor.in_keys[0]: x}, x.shape[:-3], device=x.device)
     if LAST_ACTION in actor.in_keys:
         td[LAST_ACTION] = (torch.full(td.batch_size, REST, device=x.device) if last_action is None
                            else torch.as_tensor(last_action, device=x.device))
+    if HISTORY in actor.in_keys:
+        if history is None:
+            pooled = pool_features(x)
+            history = pooled.unsqueeze(-4).expand(*pooled.shape[:-3], len(control_net(actor).history), *pooled.shape[-3:])
+        td[HISTORY] = history
     return td
 
 

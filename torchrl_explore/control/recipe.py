@@ -185,8 +185,8 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
     if config.expert_margin and scale.backend != "batched":
         raise ValueError("expert_margin needs --backend batched: only the batched env labels its frames with the "
                          "expert's command")
-    if config.last_action and scale.workers > 1 and scale.ray is None:
-        raise ValueError("last_action needs the policy's last command where the env steps: use one simulator, "
+    if (config.last_action or config.history) and scale.workers > 1 and scale.ray is None:
+        raise ValueError("last_action and history need the policy's memory where the env steps: use one simulator, "
                          "--backend batched or --ray, not --workers N (which applies the transforms to collected data)")
     if config.n_steps > 1 and not scale.in_process:
         raise ValueError("n_steps > 1 needs each robot's frames in order: use one simulator or --backend batched, "

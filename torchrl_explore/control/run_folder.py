@@ -26,6 +26,7 @@ from ..perception.checkpoint import (
 )
 from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
+from ..transforms import check_history_steps
 from .config import DQNConfig
 from .network import ControlNet, control_net, finetuned_perception, make_actor
 from .shipped import policy_path
@@ -130,6 +131,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
         "hidden": list(net.hidden),
         "last_action": net.last_action,
         "mirror_symmetric": net.mirror_symmetric,
+        "history": list(net.history),
         "control": weights,
         "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
                        if tuned is not None else
@@ -157,10 +159,14 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    # Files written before the last-action input (or the symmetric network) have no "last_action"
-    # ("mirror_symmetric"): their networks do not read it (are not symmetric).
+    # Files written before the last-action input (the symmetric network, the history) have no
+    # "last_action" ("mirror_symmetric", "history"): their networks do not read it (are not symmetric).
+    try:
+        history = check_history_steps(payload.get("history", ()))
+    except ValueError as e:
+        raise RunFolderError(f"{path}: {e}") from e
     actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)),
-                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)))
+                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)), history=history)
     net: ControlNet = control_net(actor)
     try:
         net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))

@@ -3,6 +3,7 @@
     simulator (GymEnv of CorridorEnv: ``depth`` 120x160 m)
         -> DepthPreprocess -> PerceptionTransform (frozen CNN: ``features`` 64x15x20)
         [-> LastAction (``last_action``: the command taken last), for ``DQNConfig.last_action``]
+        [-> history (earlier frames' pooled features: CatFrames), for ``DQNConfig.history``]
 
 With end-to-end fine-tuning the CNN belongs to the actor, and the transform only preprocesses.
 """
@@ -18,8 +19,8 @@ from ..commands import REST
 from ..envs import CorridorEnv, make_gym_env
 from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
-from ..transforms import DepthPreprocess, make_perception_transform
-from .network import LAST_ACTION
+from ..transforms import DepthPreprocess, make_history_transform, make_perception_transform
+from .network import HISTORY, LAST_ACTION
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class TrainEnv:
             ``LastAction``; :data:`~torchrl_explore.commands.REST` after a reset) for the
             config's ``last_action`` network. It needs the env's step, so it runs where the env
             does: not in the worker layout, which applies the transform to collected data.
+        history: the transform also writes the pooled features of the frames this many steps
+            back (:func:`~torchrl_explore.transforms.make_history_transform`) for the config's
+            ``history`` network; like ``last_action`` it runs where the env does.
     """
 
     world: object
@@ -61,6 +65,7 @@ class TrainEnv:
     hard_worlds: float = 0.0
     expert: bool = False
     last_action: bool = False
+    history: tuple[int, ...] = ()
 
     def simulator(self) -> EnvBase:
         if self.backend == "batched":
@@ -73,6 +78,8 @@ class TrainEnv:
         transform = actor_input_transform(self.perception, self.finetune, del_keys=True)
         if self.last_action:
             transform = Compose(transform, last_action_transform())
+        if self.history:
+            transform = Compose(transform, make_history_transform(self.history, out_key=HISTORY))
         return transform.to(self.device)
 
     def __call__(self) -> TransformedEnv:

@@ -127,7 +127,8 @@ class DepthPolicy:
     """A policy file as a function of one depth frame: ``command, q_values, twist = policy(image)``.
 
     A policy trained with its last command as an input (``--set last_action=true``) is given the
-    command it returned last; call :meth:`rest` whenever the robot is stopped instead.
+    command it returned last, one trained with earlier frames (``--set history=[...]``) the frames
+    it was given; call :meth:`rest` whenever the robot is stopped instead (both start again).
 
     Args:
         policy_file: a policy written by training or ``export-policy`` (``RUN/policy.pt``), or the name
@@ -191,7 +192,8 @@ class DepthPolicy:
         return Action(command, td["action_value"].numpy().astype(np.float32), twist)
 
     def rest(self) -> None:
-        """The robot was stopped: a policy that reads its last command starts again from rest."""
+        """The robot was stopped: a policy that reads its last command (its earlier frames) starts again
+        from rest (from the next frame)."""
         self._greedy.rest()
 
     def __call__(self, image, where: str = "depth image") -> Action:
