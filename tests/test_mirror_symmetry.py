@@ -71,3 +71,19 @@ def test_the_symmetric_network_is_refused_where_it_cannot_hold(tmp_path):
     with pytest.raises(ValueError, match="mirror_symmetric needs frozen features"):
         recipe.main(["--out", str(out), "--set", "mirror_symmetric=true", "--set", "finetune_perception=true"])
     assert not out.exists()
+
+
+def test_the_symmetric_cnn_in_data_is_symmetric_and_the_recipe_takes_it():
+    """``data/perception_symmetric.pt`` (README, The explorer) is what ``--perception`` needs for
+    ``mirror_symmetric``: the recipe's own check accepts it."""
+    from pathlib import Path
+
+    from torchrl_explore.control.recipe import _check_mirror_symmetric
+    from torchrl_explore.perception.checkpoint import load_checkpoint
+
+    path = Path(__file__).resolve().parents[1] / "data" / "perception_symmetric.pt"
+    net = load_checkpoint(path)
+    assert is_mirror_symmetric(net)
+    x = _frames()
+    assert torch.allclose(net.features(x.flip(-1)), net.features(x).flip(-1), atol=1e-5)
+    _check_mirror_symmetric(str(path))  # raises for a CNN that is not
