@@ -1,4 +1,5 @@
-"""Shared fixtures and helpers: small worlds written to tmp files, training runs, a policy that reads its last command."""
+"""Shared fixtures and helpers: small worlds written to tmp files, training runs, a policy that reads its last
+command, the batched evaluation checked against robots driven one by one."""
 
 from __future__ import annotations
 
@@ -76,3 +77,27 @@ def last_action_policy(folder):
             mlp[6].weight[following, last] = 1.0
     return run_folder.save_policy(folder, actor, preset("tuned").replace(last_action=True), None,
                                   "circular_corridor", path=folder / "last.pt")
+
+
+def assert_batched_episodes_drive_as_one_robot_each(perception, actor, max_steps: int, seed: int = 2):
+    """The batched backend's greedy episodes (circular corridor, 3 robots) follow, step by step,
+    the poses of the same robots each driven by a ``GreedyPolicy`` of its own, frame by frame: so
+    the batched evaluation hands every robot the memory (last command, earlier frames) it would
+    have alone."""
+    import torch
+
+    from torchrl_explore.batched import BatchedCorridorEnv
+    from torchrl_explore.batched.evaluation import run_batched_episodes
+    from torchrl_explore.control.evaluation import GreedyPolicy
+
+    episodes = run_batched_episodes(GreedyPolicy(perception, actor), "circular_corridor", episodes=3,
+                                    max_steps=max_steps, seed=seed)
+    batched = BatchedCorridorEnv("circular_corridor", num_envs=3, seed=seed, start="jitter", max_episode_steps=max_steps)
+    td, drivers = batched.reset(), [GreedyPolicy(perception, actor) for _ in range(3)]
+    for step in range(max(e.steps for e in episodes)):
+        td["action"] = torch.tensor([d(f.numpy()) for d, f in zip(drivers, td["depth"])])
+        td = batched.step(td)["next"]
+        for i, e in enumerate(episodes):
+            if step < e.steps:
+                assert e.trajectory[step + 1] == pytest.approx(tuple(td["info", "pose"][i, :2].tolist()))
+    assert max(e.steps for e in episodes) > 5

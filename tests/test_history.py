@@ -7,8 +7,6 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchrl_explore.batched import BatchedCorridorEnv
-from torchrl_explore.batched.evaluation import run_batched_episodes
 from torchrl_explore.commands import MIRRORED
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import DQNConfig, preset
@@ -19,6 +17,8 @@ from torchrl_explore.control.run_folder import RunFolderError
 from torchrl_explore.control.train_env import TrainEnv
 from torchrl_explore.envs import CorridorEnv
 from torchrl_explore.transforms import make_history_transform, pool_features
+
+from conftest import assert_batched_episodes_drive_as_one_robot_each
 
 STEPS = (1, 3)
 
@@ -151,17 +151,7 @@ def test_episodes_on_both_backends_feed_the_history(tmp_path):
     policy(env.reset(seed=5)[0]["depth"])  # frames left over from another episode: the next one forgets them
     assert run_episode(env, policy, 30, seed=1).trajectory == first.trajectory
     env.close()
-    # The batched backend's episodes, against one robot driven by a GreedyPolicy of its own frame by frame.
-    episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=30, seed=2)
-    batched = BatchedCorridorEnv("circular_corridor", num_envs=3, seed=2, start="jitter", max_episode_steps=30)
-    td, drivers = batched.reset(), [GreedyPolicy(perception, actor) for _ in range(3)]
-    for step in range(max(e.steps for e in episodes)):
-        td["action"] = torch.tensor([d(f.numpy()) for d, f in zip(drivers, td["depth"])])
-        td = batched.step(td)["next"]
-        for i, e in enumerate(episodes):
-            if step < e.steps:
-                assert e.trajectory[step + 1] == pytest.approx(tuple(td["info", "pose"][i, :2].tolist()))
-    assert max(e.steps for e in episodes) > 5
+    assert_batched_episodes_drive_as_one_robot_each(perception, actor, max_steps=30)
 
 
 @pytest.mark.parametrize("steps, message", [

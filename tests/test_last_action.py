@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_explore.batched import BatchedCorridorEnv
-from torchrl_explore.batched.evaluation import run_batched_episodes
 from torchrl_explore.commands import REST
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
@@ -18,7 +16,7 @@ from torchrl_explore.control.network import FEATURE_SHAPE, LAST_ACTION, ControlN
 from torchrl_explore.control.train_env import TrainEnv
 from torchrl_explore.envs import CorridorEnv
 
-from conftest import last_action_policy
+from conftest import assert_batched_episodes_drive_as_one_robot_each, last_action_policy
 
 
 def test_the_network_reads_the_last_command_one_hot_beside_its_first_hidden_layer():
@@ -92,14 +90,4 @@ def test_episodes_start_at_rest_and_both_backends_feed_the_last_command(tmp_path
     policy.last_action = 1  # left over from another episode (next: right, not left): the next one starts at rest all the same
     assert run_episode(env, policy, 40, seed=1).trajectory == first.trajectory
     env.close()
-    # The batched backend's episodes, against one robot driven by a GreedyPolicy of its own frame by frame.
-    episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=40, seed=2)
-    batched = BatchedCorridorEnv("circular_corridor", num_envs=3, seed=2, start="jitter", max_episode_steps=40)
-    td, drivers = batched.reset(), [GreedyPolicy(perception, actor) for _ in range(3)]
-    for step in range(max(e.steps for e in episodes)):
-        td["action"] = torch.tensor([d(f.numpy()) for d, f in zip(drivers, td["depth"])])
-        td = batched.step(td)["next"]
-        for i, e in enumerate(episodes):
-            if step < e.steps:
-                assert e.trajectory[step + 1] == pytest.approx(tuple(td["info", "pose"][i, :2].tolist()))
-    assert max(e.steps for e in episodes) > 5
+    assert_batched_episodes_drive_as_one_robot_each(perception, actor, max_steps=40)
