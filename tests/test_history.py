@@ -7,10 +7,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchrl_explore.commands import MIRRORED
+from torchrl_explore.commands import MIRRORED, REST
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import DQNConfig, preset
-from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
+from torchrl_explore.control.evaluation import GreedyPolicy, mean_q, run_episode
 from torchrl_explore.control.memory import FeatureHistory
 from torchrl_explore.control.network import FEATURE_SHAPE, HISTORY, ControlNet, control_net, make_actor
 from torchrl_explore.control.run_folder import RunFolderError
@@ -132,6 +132,9 @@ def test_a_policy_file_keeps_the_steps_and_the_greedy_policy_remembers_its_own_f
     assert without != expected  # the policy above does depend on its history: this test would see it ignored
     policy.rest()
     assert policy(frames[0]) == expected[0]  # after a stop the first frame is the first again
+    states = torch.stack([policy.features(f) for f in frames])  # the state set of Fig. 5: each seen from rest, alone
+    q = torch.stack([net(x, torch.tensor(REST), _expected([pool_features(x)])) for x in states])
+    assert mean_q(actor, states) == pytest.approx(q.mean(0).tolist())
 
 
 def test_a_policy_file_with_bad_steps_is_refused_with_its_name(tmp_path):

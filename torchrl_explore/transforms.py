@@ -56,7 +56,16 @@ def _check_trailing_shape(who: str, keys, shape: torch.Size, expected: tuple[int
         )
 
 
-class DepthPreprocess(Transform):
+class _AlsoOnReset(Transform):
+    """A transform that maps the frames of a reset as it maps a step's (TorchRL's ``Transform``
+    passes reset outputs through unchanged)."""
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        with set_missing_tolerance(self, True):
+            return self._call(tensordict_reset)
+
+
+class DepthPreprocess(_AlsoOnReset):
     """Metric depth ``(..., H, W)`` -> CNN input ``(..., 1, H, W)`` float32 in [0, 1].
 
     Pixels without a reading (NaN, inf, 0, negative) become the config's ``invalid`` value
@@ -86,10 +95,6 @@ class DepthPreprocess(Transform):
     def _apply_transform(self, depth: torch.Tensor) -> torch.Tensor:
         _check_trailing_shape("DepthPreprocess", self.in_keys, depth.shape, self.config.frame_shape, " metres")
         return preprocess_depth(depth, self.config)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with set_missing_tolerance(self, True):
-            return self._call(tensordict_reset)
 
     @apply_to_composite
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
@@ -286,7 +291,7 @@ def pool_features(features: torch.Tensor, kernel: int = HISTORY_POOL) -> torch.T
     return pooled.reshape(*lead, c, h // kernel, w // kernel)
 
 
-class PoolFeatures(Transform):
+class PoolFeatures(_AlsoOnReset):
     """Feature maps ``(..., C, H, W)`` -> :func:`pool_features` ``(..., C, H/k, W/k)``, on step and reset.
 
     Args:
@@ -303,10 +308,6 @@ class PoolFeatures(Transform):
     def _apply_transform(self, features: torch.Tensor) -> torch.Tensor:
         return pool_features(features, self.kernel)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with set_missing_tolerance(self, True):
-            return self._call(tensordict_reset)
-
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         observation_spec = observation_spec.clone()
         for in_key, out_key in zip(self.in_keys, self.out_keys):
@@ -318,7 +319,7 @@ class PoolFeatures(Transform):
         return observation_spec
 
 
-class SelectFrames(Transform):
+class SelectFrames(_AlsoOnReset):
     """Keeps some frames of a stack ``(..., N, C, H, W)`` (TorchRL's ``CatFrames`` output), on step and reset.
 
     Args:
@@ -332,10 +333,6 @@ class SelectFrames(Transform):
 
     def _apply_transform(self, stack: torch.Tensor) -> torch.Tensor:
         return stack[..., self.indices, :, :, :]
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        with set_missing_tolerance(self, True):
-            return self._call(tensordict_reset)
 
     @apply_to_composite
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
@@ -354,6 +351,13 @@ def check_history_steps(steps) -> tuple[int, ...]:
     return steps
 
 
+def history_frames(steps: tuple[int, ...]) -> tuple[int, list[int]]:
+    """How many frames a memory of ``steps`` (increasing) keeps, and where in that stack (oldest
+    first, the current frame last) the frames ``steps`` back lie."""
+    span = steps[-1] + 1
+    return span, [span - 1 - s for s in steps]
+
+
 def make_history_transform(steps, in_key="features", out_key="history") -> Compose:
     """The features of frames ``steps`` steps back, pooled (:func:`pool_features`): ``(..., len(steps),
     64, 3, 4)`` under ``out_key``, the frame ``steps[0]`` back first.
@@ -369,10 +373,10 @@ def make_history_transform(steps, in_key="features", out_key="history") -> Compo
     steps = check_history_steps(steps)
     if not steps:
         raise ValueError("make_history_transform needs at least one step back")
-    span = steps[-1] + 1
+    span, picked = history_frames(steps)
     return Compose(
         PoolFeatures(in_keys=[in_key], out_keys=[out_key]),
         UnsqueezeTransform(-4, in_keys=[out_key]),
         CatFrames(span, dim=-4, in_keys=[out_key]),
-        SelectFrames([span - 1 - s for s in steps], in_keys=[out_key]),
+        SelectFrames(picked, in_keys=[out_key]),
     )

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from ..transforms import pool_features
+from ..transforms import history_frames, pool_features
 
 
 class FeatureHistory:
@@ -26,9 +26,7 @@ class FeatureHistory:
 
     def __init__(self, steps: tuple[int, ...]):
         self.steps = tuple(steps)
-        span = self.steps[-1] + 1
-        self._picked = [span - 1 - s for s in self.steps]
-        self._span = span
+        self._span, self._picked = history_frames(self.steps)
         self._frames: torch.Tensor | None = None
 
     def reset(self) -> None:

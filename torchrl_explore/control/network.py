@@ -22,6 +22,7 @@ from ..commands import MIRRORED, REST
 from ..perception.model import PerceptionNet
 from ..transforms import pool_features
 from .config import DQNConfig
+from .memory import FeatureHistory
 
 FEATURE_SHAPE = (64, 15, 20)
 N_ACTIONS = 3
@@ -157,10 +158,7 @@ def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor |
         td[LAST_ACTION] = (torch.full(td.batch_size, REST, device=x.device) if last_action is None
                            else torch.as_tensor(last_action, device=x.device))
     if HISTORY in actor.in_keys:
-        if history is None:
-            pooled = pool_features(x)
-            history = pooled.unsqueeze(-4).expand(*pooled.shape[:-3], len(control_net(actor).history), *pooled.shape[-3:])
-        td[HISTORY] = history
+        td[HISTORY] = FeatureHistory(control_net(actor).history)(x) if history is None else history
     return td
 
 
