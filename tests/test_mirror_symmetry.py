@@ -8,7 +8,7 @@ import torch
 from torchrl_explore.control.network import ControlNet, make_actor
 from torchrl_explore.control.recipe import load_recipe
 from torchrl_explore.perception import (
-    PerceptionConfig, PerceptionNet, TrainConfig, is_mirror_symmetric, save_checkpoint, symmetrize_kernels_,
+    SHIPPED_PERCEPTION, SHIPPED_SYMMETRIC_PERCEPTION, PerceptionConfig, PerceptionNet, TrainConfig, is_mirror_symmetric, save_checkpoint, symmetrize_kernels_,
     train_perception,
 )
 from torchrl_explore.perception.model import preprocess_depth
@@ -61,29 +61,32 @@ def test_the_symmetric_network_gives_a_mirrored_state_the_q_values_with_left_and
 def test_the_symmetric_network_is_refused_where_it_cannot_hold(tmp_path):
     with pytest.raises(ValueError, match="mirror_symmetric needs frozen features"):
         make_actor((8, 8, 8), PerceptionNet(), mirror_symmetric=True)
-    recipe = load_recipe("explorer")
+    recipe = load_recipe("explorer")  # its preset has mirror_symmetric on
     out = tmp_path / "run"
-    with pytest.raises(ValueError, match="mirror_symmetric needs a perception CNN with left-right symmetric kernels"):
-        recipe.main(["--out", str(out), "--set", "mirror_symmetric=true"])  # the shipped CNN is not symmetric
+    with pytest.raises(ValueError, match=f"{SHIPPED_PERCEPTION} has none"):  # the plain shipped CNN
+        recipe.main(["--out", str(out), "--perception", str(SHIPPED_PERCEPTION)])
     plain = save_checkpoint(tmp_path / "plain.pt", PerceptionNet())
     with pytest.raises(ValueError, match=f"{plain} has none"):
-        recipe.main(["--out", str(out), "--perception", str(plain), "--set", "mirror_symmetric=true"])
+        load_recipe("circular_corridor").main(["--out", str(out), "--perception", str(plain), "--set",
+                                               "mirror_symmetric=true"])
     with pytest.raises(ValueError, match="mirror_symmetric needs frozen features"):
-        recipe.main(["--out", str(out), "--set", "mirror_symmetric=true", "--set", "finetune_perception=true"])
+        recipe.main(["--out", str(out), "--set", "finetune_perception=true"])
     assert not out.exists()
 
 
-def test_the_symmetric_cnn_in_data_is_symmetric_and_the_recipe_takes_it():
-    """``data/perception_symmetric.pt`` (README, The explorer) is what ``--perception`` needs for
-    ``mirror_symmetric``: the recipe's own check accepts it."""
-    from pathlib import Path
-
-    from torchrl_explore.control.recipe import _check_mirror_symmetric
+def test_the_shipped_symmetric_cnn_is_symmetric_and_the_default_of_a_symmetric_network(tmp_path):
+    """``SHIPPED_SYMMETRIC_PERCEPTION`` is what ``mirror_symmetric`` needs, and a recipe takes it
+    when no ``--perception`` is given; without ``mirror_symmetric`` the plain shipped CNN."""
+    from torchrl_explore.control.recipe import _check_mirror_symmetric, open_run
     from torchrl_explore.perception.checkpoint import load_checkpoint
 
-    path = Path(__file__).resolve().parents[1] / "data" / "perception_symmetric.pt"
-    net = load_checkpoint(path)
+    net = load_checkpoint(SHIPPED_SYMMETRIC_PERCEPTION)
     assert is_mirror_symmetric(net)
     x = _frames()
     assert torch.allclose(net.features(x.flip(-1)), net.features(x).flip(-1), atol=1e-5)
-    _check_mirror_symmetric(str(path))  # raises for a CNN that is not
+    _check_mirror_symmetric(str(SHIPPED_SYMMETRIC_PERCEPTION))  # raises for a CNN that is not
+    kwargs = dict(world="random", default_preset="explorer", description="", backend="batched")
+    run = open_run(["--out", str(tmp_path / "a"), "--no-progress"], **kwargs)
+    assert run.perception == str(SHIPPED_SYMMETRIC_PERCEPTION)
+    run = open_run(["--out", str(tmp_path / "b"), "--set", "mirror_symmetric=false"], **kwargs)
+    assert run.perception is None  # the plain shipped weights

@@ -14,7 +14,7 @@ import torch
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.envs import EnvConfig
-from torchrl_explore.perception.checkpoint import save_checkpoint
+from torchrl_explore.perception.checkpoint import SHIPPED_SYMMETRIC_PERCEPTION, save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
@@ -46,22 +46,30 @@ def test_recipe_smoke(recipe, tmp_path, perception):
     assert f"trained {recipe}: 18 iterations" in resumed.stdout
 
 
-def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path, perception):
-    """The explorer's own defaults (batched backend, 64 robots) hold unless an option says otherwise."""
+def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path):
+    """The explorer's own defaults (batched backend, 64 robots, the explorer preset on the shipped
+    symmetric CNN) hold unless an option says otherwise."""
     out = tmp_path / "run"
-    result = _run(RECIPES / "explorer.py", *TINY, "--random-pool", "3", "--hard-worlds", "0.5", "--perception",
-                  perception, "--out", out, "--no-plots", "--set", "history=[2,4]")
+    result = _run(RECIPES / "explorer.py", *TINY, "--random-pool", "3", "--hard-worlds", "0.5", "--out", out,
+                  "--no-plots", "--set", "history=[2,4]")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "trained random: 12 iterations" in result.stdout
     layout = json.loads((out / "config.json").read_text())["layout"]
     assert (layout["backend"], layout["envs"], layout["updates_per_batch"], layout["random_pool"],
             layout["hard_worlds"]) == ("batched", 64, 4, 3, 0.5)
-    assert json.loads((out / "config.json").read_text())["dqn"]["batch_size"] == 4  # --set over the explorer preset
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["dqn"]["batch_size"] == 4  # --set over the explorer preset
+    overridden = {"iterations", "hidden", "batch_size", "buffer_size", "learning_starts", "q_every", "test_every",
+                  "test_episodes", "test_max_steps", "checkpoint_every", "eval_states", "history"}
+    expected = json.loads(json.dumps(preset("explorer").to_dict()))
+    assert {k: v for k, v in saved["dqn"].items() if k not in overridden} == \
+        {k: v for k, v in expected.items() if k not in overridden}
+    assert saved["perception"] == str(SHIPPED_SYMMETRIC_PERCEPTION)
     resumed = _run(RECIPES / "explorer.py", "--resume", out, "--iterations", "18", "--random-pool", "3", "--no-plots")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "trained random: 18 iterations" in resumed.stdout
     _, actor, meta = run_folder.load_policy(out / "policy.pt")  # the memory the recipe trained with
-    assert actor.in_keys == ["features", "history"] and tuple(meta["dqn"]["history"]) == (2, 4)
+    assert actor.in_keys == ["features", "last_action", "history"] and tuple(meta["dqn"]["history"]) == (2, 4)
 
 
 def test_recipe_rejects_unknown_options(tmp_path):

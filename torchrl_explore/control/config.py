@@ -183,20 +183,30 @@ PRESETS: dict[str, DQNConfig] = {
         env={"start": "route", "reward": "progress", "no_progress_steps": 20},
     ),
 }
-# The explorer (recipes/explorer.py): ``tuned`` at the batched backend's scale, a million frames of
-# many robots in a pool of random worlds: epsilon anneals over the first fifth of the run, the target
-# network is copied every 1,000 gradient steps, the replay memory holds the last 20,000 frames (3 GB
-# of feature maps), sampled 64 at a time.
+# The explorer (recipes/explorer.py): ``tuned`` at the batched backend's scale, many robots in a pool
+# of random worlds, with what reached the most unseen worlds there (README, Results, The explorer):
+# the expert-margin loss; a left-right symmetric network (on the shipped symmetric CNN's features)
+# that also reads the last command and the pooled features of the frames 8, 16 and 24 steps back;
+# 3-step returns; a replay memory of the last 25,000 frames (3.8 GB of feature maps) sampled 64 at
+# a time; epsilon annealed over 30,000 frames; the target network copied every 1,000 gradient
+# steps; a checkpoint every 25,000 frames (the unseen worlds' goals swing from one to the next:
+# pick one by validation).
 PRESETS["explorer"] = PRESETS["tuned"].replace(
-    iterations=1_000_000,
+    iterations=250_000,
+    hidden=(256, 256, 128),
     batch_size=64,
-    buffer_size=20_000,
+    buffer_size=25_000,
     learning_starts=5_000,
     target_update=1_000,
-    eps_steps=200_000,
+    eps_steps=30_000,
+    expert_margin=1.0,
+    last_action=True,
+    history=(8, 16, 24),
+    mirror_symmetric=True,
+    n_steps=3,
     q_every=10_000,
-    test_every=100_000,
-    checkpoint_every=100_000,
+    test_every=50_000,
+    checkpoint_every=25_000,
 )
 
 

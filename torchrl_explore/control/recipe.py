@@ -16,6 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..perception.checkpoint import SHIPPED_SYMMETRIC_PERCEPTION
 from ..worlds import world_specs
 from . import run_folder
 from .collection import BACKENDS, Scale, WorkerError
@@ -109,7 +110,8 @@ def build_parser(world: str, default_preset: str, description: str, **defaults) 
     parser.add_argument("--device", default="cpu",
                         help="torch device of the networks, the replay buffer, the CNN and the batched backend "
                              "(e.g. cuda)")
-    parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights)")
+    parser.add_argument("--perception", help="perception checkpoint (default: the shipped weights; the shipped "
+                                              "mirror-symmetric ones with mirror_symmetric, as in the explorer preset)")
     parser.add_argument("--logger", choices=("csv", "tensorboard"), default="csv")
     parser.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                         help=f"torch threads (default {DEFAULT_THREADS}: holds its speed when other jobs share "
@@ -182,6 +184,8 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
             overrides["finetune_perception"] = True
         config = preset(args.preset, **overrides)
         worlds, seed, perception = world_specs(args.world), args.seed, args.perception
+        if perception is None and config.mirror_symmetric:  # the symmetric network needs symmetric features
+            perception = str(SHIPPED_SYMMETRIC_PERCEPTION)
     if config.expert_margin and scale.backend != "batched":
         raise ValueError("expert_margin needs --backend batched: only the batched env labels its frames with the "
                          "expert's command")
@@ -211,9 +215,8 @@ def _check_mirror_symmetric(perception) -> None:
     from .train_env import perception_net
 
     if not is_mirror_symmetric(perception_net(perception)):
-        name = perception if perception is not None else "the shipped perception weights"
         raise ValueError(f"mirror_symmetric needs a perception CNN with left-right symmetric kernels "
-                         f"(train-perception --mirror-symmetric, then --perception FILE); {name} has none")
+                         f"(train-perception --mirror-symmetric, then --perception FILE); {perception} has none")
 
 
 def _keep_layout(args, parser, layout: dict) -> None:

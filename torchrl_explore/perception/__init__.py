@@ -5,6 +5,7 @@ The TorchRL transforms that put the frozen CNN on an env live in ``torchrl_explo
 
 from .checkpoint import (
     SHIPPED_PERCEPTION,
+    SHIPPED_SYMMETRIC_PERCEPTION,
     CheckpointError,
     load_checkpoint,
     read_checkpoint,
@@ -17,6 +18,7 @@ from .train import TrainConfig, TrainResult, plot_training, split_by_episode, tr
 __all__ = [
     "COMMANDS",
     "SHIPPED_PERCEPTION",
+    "SHIPPED_SYMMETRIC_PERCEPTION",
     "CheckpointError",
     "PerceptionConfig",
     "PerceptionNet",

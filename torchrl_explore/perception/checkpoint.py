@@ -31,6 +31,13 @@ SHIPPED_PERCEPTION = Path(__file__).resolve().parents[1] / "data" / "perception.
 the shipped policies): the trained weights ``make_perception_transform()`` loads. The one place
 that knows this path."""
 
+SHIPPED_SYMMETRIC_PERCEPTION = SHIPPED_PERCEPTION.with_name("perception_symmetric.pt")
+"""``torchrl_explore/data/perception_symmetric.pt``, package data: weights trained with
+``train-perception --mirror-symmetric`` (every kernel its own mirror image), which a mirror-symmetric
+control network needs (``DQNConfig.mirror_symmetric``, on in the ``explorer`` preset); recipes take
+them when no ``--perception`` is given. Trained on 50,000 expert frames of random worlds (README,
+The explorer)."""
+
 
 class CheckpointError(ValueError):
     """A file that is not a usable perception checkpoint; the message names the file and why."""
