@@ -8,8 +8,8 @@ import torch
 from torchrl_explore.control.network import ControlNet, make_actor
 from torchrl_explore.control.recipe import load_recipe
 from torchrl_explore.perception import (
-    SHIPPED_PERCEPTION, SHIPPED_SYMMETRIC_PERCEPTION, PerceptionConfig, PerceptionNet, TrainConfig, is_mirror_symmetric, save_checkpoint, symmetrize_kernels_,
-    train_perception,
+    SHIPPED_PERCEPTION, SHIPPED_SYMMETRIC_PERCEPTION, PerceptionConfig, PerceptionNet, TrainConfig, is_mirror_symmetric,
+    save_checkpoint, symmetrize_kernels_, train_perception,
 )
 from torchrl_explore.perception.model import preprocess_depth
 

@@ -59,8 +59,7 @@ def test_explorer_recipe_trains_on_the_batched_random_pool(tmp_path):
             layout["hard_worlds"]) == ("batched", 64, 4, 3, 0.5)
     saved = json.loads((out / "config.json").read_text())
     assert saved["dqn"]["batch_size"] == 4  # --set over the explorer preset
-    overridden = {"iterations", "hidden", "batch_size", "buffer_size", "learning_starts", "q_every", "test_every",
-                  "test_episodes", "test_max_steps", "checkpoint_every", "eval_states", "history"}
+    overridden = {"iterations", "history"} | {pair.partition("=")[0] for pair in TINY[3::2]}  # TINY's --set keys
     expected = json.loads(json.dumps(preset("explorer").to_dict()))
     assert {k: v for k, v in saved["dqn"].items() if k not in overridden} == \
         {k: v for k, v in expected.items() if k not in overridden}
