@@ -277,18 +277,20 @@ HISTORY_POOL = 5
 numbers, against 19,200): where the walls were, not their detail, is what a turn needs later."""
 
 
-def pool_features(features: torch.Tensor, kernel: int = HISTORY_POOL) -> torch.Tensor:
-    """Feature maps ``(..., C, H, W)`` -> their ``kernel`` x ``kernel`` averages ``(..., C, H/k, W/k)``.
+def pool_features(features: torch.Tensor, kernel: int | tuple[int, int] = HISTORY_POOL) -> torch.Tensor:
+    """Feature maps ``(..., C, H, W)`` -> their averages over ``kernel`` cells (rows x columns, or
+    one size for both) ``(..., C, H/kh, W/kw)``.
 
-    The cells tile the maps exactly (15 x 20 by 5), so the average of a mirrored map is the
-    mirrored average: a mirror-symmetric control network can flip the pooled maps as it flips
-    the full ones.
+    The cells must tile the maps exactly (15 x 20 by 5, or by 3 x 2), so the average of a
+    mirrored map is the mirrored average: a mirror-symmetric control network can flip the pooled
+    maps as it flips the full ones.
     """
+    kh, kw = (kernel, kernel) if isinstance(kernel, int) else kernel
     *lead, c, h, w = features.shape
-    if h % kernel or w % kernel:
-        raise ValueError(f"pool_features: {h} x {w} maps do not split into {kernel} x {kernel} cells")
-    pooled = nn.functional.avg_pool2d(features.reshape(-1, c, h, w), kernel)
-    return pooled.reshape(*lead, c, h // kernel, w // kernel)
+    if h % kh or w % kw:
+        raise ValueError(f"pool_features: {h} x {w} maps do not split into {kh} x {kw} cells")
+    pooled = nn.functional.avg_pool2d(features.reshape(-1, c, h, w), (kh, kw))
+    return pooled.reshape(*lead, c, h // kh, w // kw)
 
 
 class PoolFeatures(_AlsoOnReset):
@@ -349,6 +351,19 @@ def check_history_steps(steps) -> tuple[int, ...]:
     if any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in steps) or list(steps) != sorted(set(steps)):
         raise ValueError(f"history steps must be whole numbers >= 1 in increasing order, got {list(steps)}")
     return steps
+
+
+def check_pool_kernel(kernel, map_shape: tuple[int, int]) -> tuple[int, ...]:
+    """``kernel`` as ``()`` (no pooling) or ``(rows, columns)`` whole numbers that tile ``map_shape``
+    exactly, or a ValueError naming it."""
+    if isinstance(kernel, (str, bytes)) or not hasattr(kernel, "__iter__"):
+        raise ValueError(f"a pooling kernel must be [] or [rows, columns], e.g. [3, 2], got {kernel!r}")
+    kernel = tuple(kernel)
+    if kernel and (len(kernel) != 2 or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in kernel)
+                   or any(size % k for size, k in zip(map_shape, kernel))):
+        raise ValueError(f"a pooling kernel must be [] or two whole numbers [rows, columns] that split the "
+                         f"{map_shape[0]} x {map_shape[1]} feature maps exactly, e.g. [3, 2], got {list(kernel)}")
+    return kernel
 
 
 def history_frames(steps: tuple[int, ...]) -> tuple[int, list[int]]:

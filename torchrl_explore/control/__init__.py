@@ -2,7 +2,7 @@
 
     run = open_run(...)                               # options -> run folder (new or resumed)
     env = TrainEnv(...)                               # simulator + frozen perception transform
-    actor = make_actor(...); policy, greedy = make_exploration_policy(actor, config)
+    actor = actor_for(config); policy, greedy = make_exploration_policy(actor, config)
     buffer = make_buffer(config)                      # TorchRL replay buffer (uniform)
     loss_module, target_updater = make_loss(actor, config)   # DQNLoss, Algorithm 1's target
     optimizer, scheduler = make_optimizer(loss_module, config)
@@ -18,7 +18,7 @@ from .config import PRESETS, DQNConfig, preset
 from .evaluator import Evaluator
 from .learner import Learner
 from .loss import algorithm1_loss, algorithm1_targets, make_loss
-from .network import make_actor, make_exploration_policy
+from .network import actor_for, make_actor, make_exploration_policy
 from .optimizer import make_optimizer
 from .recipe import Run, errors_as_exit, finish, open_run
 from .replay import make_buffer
@@ -28,7 +28,7 @@ from .trainer import TrainResult, train_loop
 
 __all__ = [
     "PRESETS", "CheckpointError", "Checkpointer", "DQNConfig", "Evaluator", "Learner", "Run", "Scale", "TrainEnv",
-    "TrainResult", "TrainState", "WorkerError", "algorithm1_loss", "algorithm1_targets", "errors_as_exit", "finish",
+    "TrainResult", "TrainState", "WorkerError", "actor_for", "algorithm1_loss", "algorithm1_targets", "errors_as_exit", "finish",
     "make_actor", "make_buffer", "make_collector", "make_exploration_policy", "make_loss", "make_optimizer",
     "open_run", "perception_net", "preset", "simulator_seed", "train_loop",
 ]

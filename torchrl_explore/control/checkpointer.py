@@ -201,7 +201,7 @@ def checkpoint_policy(checkpoint: str | Path, dst: str | Path, half: bool = True
         RunFolderError: not a checkpoint folder of a run folder, or its state is unreadable.
     """
     from .config import DQNConfig
-    from .network import make_actor
+    from .network import actor_for
     from .train_env import perception_net
 
     checkpoint = Path(checkpoint)
@@ -213,8 +213,7 @@ def checkpoint_policy(checkpoint: str | Path, dst: str | Path, half: bool = True
         raise run_folder.RunFolderError(f"{checkpoint / 'state.pt'} is missing or unreadable")
     saved = run_folder.read_config(out)
     config, perception = DQNConfig(**saved["dqn"]), saved["perception"]
-    actor = make_actor(config.hidden, perception_net(perception) if config.finetune_perception else None,
-                       config.last_action, config.mirror_symmetric, config.history)
+    actor = actor_for(config, perception_net(perception) if config.finetune_perception else None)
     actor.load_state_dict(state["actor"])
     return run_folder.save_policy(out, actor, config, perception, run_folder.world_label(run_folder.read_worlds(out)),
                                   half=half, path=Path(dst))

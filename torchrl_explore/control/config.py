@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import EnvConfig
-from ..transforms import check_history_steps
+from ..perception.model import PerceptionConfig
+from ..transforms import check_history_steps, check_pool_kernel
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,11 @@ class DQNConfig:
     beside the current frame's. At a corner sharper than about 75 degrees the way on has left
     the 57-degree view before the turn must start; frames a few metres back still show it.
     Empty (no memory) in the paper. Frozen features only (not with ``finetune_perception``)."""
+    state_pool: tuple[int, ...] = ()
+    """Average the current frame's feature maps over cells of this many (rows, columns) before the
+    control network reads them, e.g. ``(3, 2)``: 64 x 5 x 10 = 3,200 numbers instead of 19,200.
+    The first hidden layer, which is most of a gradient step's cost, shrinks by as much. Empty
+    (the full maps) in the paper. The cells must tile the 15 x 20 maps exactly."""
     n_steps: int = 1
     """Returns over this many steps in every target: y = r_t + ... + gamma^(n-1) r_(t+n-1) +
     gamma^n max_a' Q(s_(t+n), a'), cut at an episode's end (TorchRL's ``MultiStepTransform`` on the
@@ -128,6 +134,11 @@ class DQNConfig:
         if self.history and self.finetune_perception:
             raise ValueError("DQNConfig: history needs frozen features (the remembered features of a trained CNN "
                              "would go stale), not finetune_perception")
+        try:
+            kernel = check_pool_kernel(self.state_pool, PerceptionConfig().feature_shape[1:])
+        except ValueError as e:
+            raise ValueError(f"DQNConfig.state_pool: {e}") from None
+        object.__setattr__(self, "state_pool", kernel)
         if self.expert_margin < 0:
             raise ValueError(f"DQNConfig.expert_margin must be >= 0, got {self.expert_margin}")
         _check_env_options(self.env)

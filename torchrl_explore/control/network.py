@@ -56,21 +56,27 @@ class ControlNet(nn.Module):
         history: the network also reads the pooled features of the frames this many steps back
             (``history``, (..., len(history), 64, 3, 4), :func:`~torchrl_explore.transforms.make_history_transform`),
             beside the features in the first layer's input (``DQNConfig.history``).
+        state_pool: average the current frame's maps over cells of (rows, columns) before the
+            first layer (:func:`~torchrl_explore.transforms.pool_features`, ``DQNConfig.state_pool``);
+            ``()``: the full maps.
 
     The extra inputs come after the features in the order ``last_action``, ``history``
     (:func:`memory_keys`), as the actor's in keys give them.
     """
 
     def __init__(self, hidden: tuple[int, ...] = DQNConfig.hidden, feature_shape=FEATURE_SHAPE,
-                 last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = ()):
+                 last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = (),
+                 state_pool: tuple[int, ...] = ()):
         super().__init__()
         self.hidden = tuple(hidden)
         self.feature_shape = tuple(feature_shape)
         self.last_action = last_action
         self.mirror_symmetric = mirror_symmetric
         self.history = tuple(history)
+        self.state_pool = tuple(state_pool)
+        frame = math.prod(self._state(torch.zeros(self.feature_shape)).shape)
         pooled = math.prod(pool_features(torch.zeros(self.feature_shape)).shape)
-        layers, width = [], math.prod(feature_shape) + len(self.history) * pooled
+        layers, width = [], frame + len(self.history) * pooled
         for i, size in enumerate(hidden):
             layers += [nn.Linear(width + (LAST_ACTION_WIDTH if last_action and i == 1 else 0), size), nn.ReLU()]
             width = size
@@ -93,7 +99,7 @@ class ControlNet(nn.Module):
         return own + mirrored[..., list(MIRRORED[:N_ACTIONS])]
 
     def _q(self, features: torch.Tensor, last_action: torch.Tensor | None, history: torch.Tensor | None) -> torch.Tensor:
-        x = features.flatten(-len(self.feature_shape))
+        x = self._state(features).flatten(-len(self.feature_shape))
         if history is not None:
             x = torch.cat([x, history.flatten(-len(self.feature_shape) - 1)], -1)
         if not self.last_action:
@@ -101,6 +107,10 @@ class ControlNet(nn.Module):
         x = self.mlp[:2](x)
         last = nn.functional.one_hot(last_action.long(), LAST_ACTION_WIDTH).to(x.dtype)
         return self.mlp[2:](torch.cat([x, last.expand(*x.shape[:-1], LAST_ACTION_WIDTH)], -1))
+
+    def _state(self, features: torch.Tensor) -> torch.Tensor:
+        """The current frame's maps as the first layer reads them: pooled by ``state_pool``, or whole."""
+        return pool_features(features, self.state_pool) if self.state_pool else features
 
 
 class EndToEndNet(nn.Module):
@@ -127,24 +137,34 @@ def action_spec() -> Categorical:
 
 
 def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None,
-               last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = ()) -> QValueActor:
+               last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = (),
+               state_pool: tuple[int, ...] = ()) -> QValueActor:
     """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
 
     Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
     :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
     :class:`~torchrl_explore.transforms.DepthPreprocess` output). With ``last_action`` it also
     reads :data:`LAST_ACTION`, with ``history`` :data:`HISTORY`; ``mirror_symmetric`` and
-    ``history``: see :class:`ControlNet` (frozen features only).
+    ``history``: see :class:`ControlNet` (frozen features only), as is ``state_pool``.
     """
     extra = memory_keys(last_action, history)
     if perception is None:
-        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric, history=history)
+        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric, history=history,
+                         state_pool=state_pool)
         return QValueActor(net, in_keys=["features", *extra], spec=action_spec())
     for option, value in (("mirror_symmetric", mirror_symmetric), ("history", history)):
         if value:
             raise ValueError(f"{option} needs frozen features, not a trainable perception CNN")
-    net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action))
+    net = EndToEndNet(copy.deepcopy(perception), ControlNet(hidden, perception.config.feature_shape, last_action,
+                                                            state_pool=state_pool))
     return QValueActor(net, in_keys=["depth", *extra], spec=action_spec())
+
+
+def actor_for(config: DQNConfig, perception: PerceptionNet | None = None) -> QValueActor:
+    """:func:`make_actor` with the network options of ``config`` (``perception``: the CNN to
+    fine-tune, for ``config.finetune_perception``; ``None`` on frozen features)."""
+    return make_actor(config.hidden, perception, config.last_action, config.mirror_symmetric, config.history,
+                      config.state_pool)
 
 
 def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor | int | None = None,

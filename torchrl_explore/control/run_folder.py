@@ -26,9 +26,9 @@ from ..perception.checkpoint import (
 )
 from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
-from ..transforms import check_history_steps
+from ..transforms import check_history_steps, check_pool_kernel
 from .config import DQNConfig
-from .network import ControlNet, control_net, finetuned_perception, make_actor
+from .network import FEATURE_SHAPE, ControlNet, control_net, finetuned_perception, make_actor
 from .shipped import policy_path
 
 POLICY_FORMAT = "torchrl_explore.policy"
@@ -132,6 +132,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
         "last_action": net.last_action,
         "mirror_symmetric": net.mirror_symmetric,
         "history": list(net.history),
+        "state_pool": list(net.state_pool),
         "control": weights,
         "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
                        if tuned is not None else
@@ -159,14 +160,17 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    # Files written before the last-action input (the symmetric network, the history) have no
-    # "last_action" ("mirror_symmetric", "history"): their networks do not read it (are not symmetric).
+    # Files written before the last-action input (the symmetric network, the history, the pooled
+    # state) have no "last_action" ("mirror_symmetric", "history", "state_pool"): their networks do
+    # not read it (are not symmetric, read the full maps).
     try:
         history = check_history_steps(payload.get("history", ()))
+        state_pool = check_pool_kernel(payload.get("state_pool", ()), FEATURE_SHAPE[1:])
     except ValueError as e:
         raise RunFolderError(f"{path}: {e}") from e
     actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)),
-                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)), history=history)
+                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)), history=history,
+                       state_pool=state_pool)
     net: ControlNet = control_net(actor)
     try:
         net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))
