@@ -1,7 +1,9 @@
 """The current frame's features pooled before the control network (``DQNConfig.state_pool``): the
-pooling, the network's input, its mirror symmetry, the policy file and the option's checks."""
+pooling, the network's input, its mirror symmetry, the policy file, the option's checks and its bench."""
 
 from __future__ import annotations
+
+import json
 
 import pytest
 import torch
@@ -68,3 +70,12 @@ def test_a_policy_file_with_a_kernel_that_does_not_tile_the_maps_is_refused(tmp_
 def test_a_state_pool_that_is_not_two_cell_sizes_tiling_the_maps_is_refused(bad):
     with pytest.raises(ValueError, match="DQNConfig.state_pool: a pooling kernel must be"):
         preset("explorer", state_pool=bad)
+
+
+def test_the_control_bench_times_both_states(capsys):
+    from torchrl_explore.cli import main
+
+    assert main(["bench", "control", "--steps", "2", "--rounds", "1", "--memory", "100", "--robots", "4"]) == 0
+    report = json.loads(capsys.readouterr().out)["settings"]
+    assert {pool: r["first_layer_inputs"] for pool, r in report.items()} == {"[]": 21504, "[3,2]": 5504}
+    assert all(r["updates_per_s"] > 0 and r["policy_ms"] > 0 for r in report.values())
