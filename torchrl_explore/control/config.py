@@ -197,8 +197,9 @@ PRESETS: dict[str, DQNConfig] = {
 # The explorer (recipes/explorer.py): ``tuned`` at the batched backend's scale, many robots in a pool
 # of random worlds, with what reached the most unseen worlds there (README, Results, The explorer):
 # the expert-margin loss; a left-right symmetric network (on the shipped symmetric CNN's features)
-# that also reads the last command and the pooled features of the frames 8, 16 and 24 steps back;
-# 3-step returns; a replay memory of the last 25,000 frames (3.8 GB of feature maps) sampled 64 at
+# that reads the frame's features averaged over 3 x 2 cells (as many goals as the full maps, in
+# 60% of the time), the last command and the pooled features of the frames 8, 16 and 24 steps
+# back; 3-step returns; a replay memory of the last 25,000 frames (3.8 GB of feature maps) sampled 64 at
 # a time; epsilon annealed over 30,000 frames; the target network copied every 1,000 gradient
 # steps; a checkpoint every 25,000 frames (the unseen worlds' goals swing from one to the next:
 # pick one by validation).
@@ -213,6 +214,7 @@ PRESETS["explorer"] = PRESETS["tuned"].replace(
     expert_margin=1.0,
     last_action=True,
     history=(8, 16, 24),
+    state_pool=(3, 2),
     mirror_symmetric=True,
     n_steps=3,
     q_every=10_000,
