@@ -197,8 +197,8 @@ PRESETS: dict[str, DQNConfig] = {
 # The explorer (recipes/explorer.py): ``tuned`` at the batched backend's scale, many robots in a pool
 # of random worlds, with what reached the most unseen worlds there (README, Results, The explorer):
 # the expert-margin loss; a left-right symmetric network (on the shipped symmetric CNN's features)
-# that reads the frame's features averaged over 3 x 2 cells (as many goals as the full maps, in
-# 60% of the time), the last command and the pooled features of the frames 8, 16 and 24 steps
+# that reads the frame's features averaged over 3 x 2 cells (as many goals as the full maps, at
+# 1.6x the frames a second), the last command and the pooled features of the frames 8, 16 and 24 steps
 # back; 3-step returns; a replay memory of the last 25,000 frames (3.8 GB of feature maps) sampled 64 at
 # a time; epsilon annealed over 30,000 frames; the target network copied every 1,000 gradient
 # steps; a checkpoint every 25,000 frames (the unseen worlds' goals swing from one to the next:
