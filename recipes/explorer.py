@@ -15,6 +15,7 @@ loss, a left-right symmetric network on the shipped symmetric CNN's features (av
     python recipes/explorer.py                                   # 250k frames, 64 robots, 1000 worlds
     python recipes/explorer.py --device cuda --envs 256          # on a GPU
     torchrl-explore evaluate --policy runs/random-explorer-seed0/policy.pt --world random --episodes 5
+    torchrl-explore evaluate --policy explorer --world circular_corridor   # the shipped seeds: explorer, explorer-s1, -s2
 
 The run folder holds config.json, metrics/ (CSV), checkpoints/, policy.pt and the PNG plots.
 """

@@ -135,14 +135,19 @@ SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
     drives its world's first 60 steps in the pybullet env without a crash (its full evaluation:
-    README, Results) — also those trained only on the batched backend (``batched/<world>-batched.pt``)."""
+    README, Results) — also those trained only on the batched backend (``batched/<world>-batched.pt``).
+    The explorer, trained on random worlds, drives one it never saw: ``data/worlds/hexagon_ring.json``."""
     from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
     from torchrl_explore.envs import CorridorEnv
 
     assert path.stat().st_size <= 20e6
     perception, actor, meta = run_folder.load_policy(path)
     world = policy_group(path).removesuffix("-batched")
-    assert meta["world"] == world
+    if world == "explorer":
+        assert meta["world"] == "random"
+        world = Path(__file__).parents[1] / "data" / "worlds" / "hexagon_ring.json"
+    else:
+        assert meta["world"] == world
     env = CorridorEnv(world, start="fixed", max_episode_steps=60)
     episode = run_episode(env, GreedyPolicy(perception, actor), max_steps=60, seed=0)
     env.close()
@@ -153,9 +158,10 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
 
 
 def test_shipped_policies_are_found_by_name_and_a_wrong_name_lists_them(tmp_path, capsys):
-    assert len(SHIPPED) == 12 and shipped_policy_names()[:6] == [
+    assert len(SHIPPED) == 15 and shipped_policy_names()[:6] == [
         "circular_corridor", "circular_corridor-batched", "circular_corridor-s1", "circular_corridor-s2", "complex_world",
         "complex_world-batched"]
+    assert policy_path("explorer-s1") == SHIPPED_POLICIES / "seeds" / "explorer-s1.pt"
     assert policy_path("complex_world-s2") == SHIPPED_POLICIES / "seeds" / "complex_world-s2.pt"
     assert policy_path("circular_corridor") == SHIPPED_POLICIES / "circular_corridor.pt"
     assert policy_path("circular_corridor-batched") == SHIPPED_POLICIES / "batched" / "circular_corridor-batched.pt"
