@@ -58,6 +58,10 @@ class EnvConfig:
     """Half-width of the uniform heading noise of "jitter" / "route" starts, radians."""
     start_clearance: float = 0.45
     """Random starts closer than this to a wall or obstacle are drawn again, metres."""
+    open_routes: float = 0.0
+    """Share of the random worlds (world ``"random"``) cut into an open route that ends at a wall
+    (``worlds generate --open-end``): rings alone have no end, so a policy trained on them turns
+    at every wall ahead as if at a corner, short of a dead end's end."""
 
     def __post_init__(self):
         if self.reward not in REWARDS:
@@ -66,6 +70,8 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
+        if not 0.0 <= self.open_routes <= 1.0:
+            raise ValueError(f"EnvConfig.open_routes is a share of worlds, from 0 to 1; got {self.open_routes!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -209,7 +215,7 @@ class CorridorEnv(gym.Env):
         super().reset(seed=seed)
         if self.varying_world:
             choice = self._world_choices[int(self.np_random.integers(len(self._world_choices)))]
-            self._set_world(random_world(self.np_random) if choice == RANDOM_WORLDS else choice)
+            self._set_world(self._random_world() if choice == RANDOM_WORLDS else choice)
         options = options or {}
         if "route_fraction" in options:
             x, y, yaw = self.route.point_at(float(options["route_fraction"]) * self.route.length)
@@ -312,6 +318,12 @@ class CorridorEnv(gym.Env):
         return {"depth": depth}, self._info(pose, depth, None)
 
     # -- internals -------------------------------------------------------------------------------
+    def _random_world(self) -> World:
+        """A new random world, cut into an open route for a share ``open_routes`` of them (no draw
+        for that at 0, so a seed gives the same worlds as before the option existed)."""
+        share = self.config.open_routes
+        return random_world(self.np_random, open_end=share > 0 and bool(self.np_random.random() < share))
+
     def _set_world(self, world: World) -> None:
         """Build ``world``'s simulation (replacing the current one, unless it is that world)."""
         if self.sim is not None and world is self.world:

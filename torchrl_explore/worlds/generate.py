@@ -10,7 +10,10 @@ boxes, cylinders):
 - one corridor width, 1.4-2.6 m; one wall height, 0.3-2 m;
 - dead-end side corridors opening off straight parts of the ring (T-junctions);
 - obstacles (boxes and cylinders, 0.3-2 m high) against either wall or in mid-corridor, each
-  leaving a free gap of at least 0.9 m that the route weaves through.
+  leaving a free gap of at least 0.9 m that the route weaves through;
+- on request, a wall across the ring at the end of one of its legs, so the ring becomes an open
+  corridor whose route ends at a wall (as the straight corridor's does): a ring has no end, so a
+  policy trained on rings alone takes every wall ahead for a corner and turns before it.
 
 The route is the ring's centre line, stepping aside through each obstacle's free gap, so the
 route keeps at least 0.45 m from every wall and obstacle. Any layout that breaks a rule (legs too
@@ -20,6 +23,7 @@ to each other) is drawn again.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -75,6 +79,8 @@ class Layout:
     obstacles: tuple[Obstacle, ...]
     route: np.ndarray
     """(m, 2) the route: the centre line with the steps aside through the obstacles' gaps."""
+    cut: np.ndarray | None = None
+    """(2, 2) the wall across the ring that ends an open route (its centre line), or None: a loop."""
 
     @property
     def turns(self) -> np.ndarray:
@@ -103,29 +109,68 @@ POOL_STREAM = 0x9001
 from ``default_rng(seed)``, so no pool ever holds the world of ``worlds generate --seed``."""
 
 
-def training_pool(seed: int, count: int) -> list[World]:
+OPEN_STREAM = 0x9002
+"""Second word of the stream that picks which pool worlds are open routes and where they end: a
+stream apart from the rings', so a pool with ``open_routes`` holds the same rings as one without."""
+
+
+def training_pool(seed: int, count: int, open_routes: float = 0.0) -> list[World]:
     """The first ``count`` worlds of the pool of random worlds that a run seeded ``seed`` trains on
-    (the batched backend's ``world="random"``; ``worlds pool`` writes them as files).
+    (the batched backend's ``world="random"``; ``worlds pool`` writes them as files), a share
+    ``open_routes`` of them cut into open routes (see :func:`open_route`).
 
     The pool is drawn in order, so the first ``count`` worlds of a larger pool are these. Driving
     a policy in the worlds it trained on beside unseen ones (``worlds generate``) tells a policy
     that has not learnt to drive from one that does not carry what it learnt to new worlds.
     """
-    rng = np.random.default_rng([seed, POOL_STREAM])
-    return [random_world(rng, name=f"random-{i}") for i in range(count)]
+    if not 0.0 <= open_routes <= 1.0:
+        raise ValueError(f"open_routes is a share of the pool's worlds, from 0 to 1; got {open_routes!r}")
+    rng, cuts = np.random.default_rng([seed, POOL_STREAM]), np.random.default_rng([seed, OPEN_STREAM])
+    worlds = []
+    for i in range(count):
+        layout = random_layout(rng)
+        if cuts.random() < open_routes:
+            layout = open_route(layout, cuts)
+        worlds.append(build_world(layout, f"random-{i}"))
+    return worlds
 
 
 def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
-                 dead_ends: bool | None = None) -> World:
-    """A random closed corridor world (see the module docstring for what it holds).
+                 dead_ends: bool | None = None, open_end: bool = False) -> World:
+    """A random corridor world (see the module docstring for what it holds).
 
     Args:
         rng: the generator to draw from (the env's ``np_random`` keeps worlds seedable).
         obstacles: force obstacles on or off; ``None`` draws it (about 60% of worlds have some).
         name: the world's name.
         dead_ends: force dead-end side corridors on or off; ``None`` draws it (about half).
+        open_end: cut the ring into an open route that ends at a wall (:func:`open_route`).
     """
-    return build_world(random_layout(rng, obstacles, dead_ends), name)
+    layout = random_layout(rng, obstacles, dead_ends)
+    return build_world(open_route(layout, rng) if open_end else layout, name)
+
+
+def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
+    """The layout with a wall across the ring where the straight part of a random leg ends, and
+    its route cut there: an open corridor that ends at a wall, met straight on (on the first leg,
+    the start's, a straight dead end like the straight corridor; on a later one, after corners).
+
+    The wall stands 0.15 m past the leg's straight part, where no obstacle, detour or dead-end
+    opening reaches (they keep to the straight part's slots), so the route's last stretch is
+    straight and the corridor's walls close round the end wall on both sides.
+    """
+    centre, n = layout.centre, len(layout.centre)
+    leg = int(rng.integers(0, n))
+    a, b = centre[leg], centre[(leg + 1) % n]
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    reach = (layout.width / 2 + WALL_THICKNESS) * np.tan(np.radians(abs(layout.turns[(leg + 1) % n])) / 2)
+    at = a + (length - reach + 0.15) * d
+    normal = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
+    ahead = [j for j, p in enumerate(layout.route) if np.array_equal(p, b)] if leg < n - 1 else [len(layout.route)]
+    face = at - WALL_THICKNESS / 2 * d
+    route = np.concatenate([layout.route[:ahead[0]], face[None]])
+    return dataclasses.replace(layout, route=route, cut=np.stack([at - normal, at + normal]))
 
 
 def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
@@ -153,9 +198,10 @@ def build_world(layout: Layout, name: str = "random") -> World:
         walls=tuple(_walls(layout)),
         start_poses=((float(start[0]), float(start[1]), heading),),
         route=tuple((float(x), float(y)) for x, y in route),
-        loop=True,
+        loop=layout.cut is None,
         obstacles=layout.obstacles,
-        description=(f"random {'rectilinear' if layout.rectilinear else 'free'} ring, "
+        description=(f"random {'rectilinear' if layout.rectilinear else 'free'} ring"
+                     f"{'' if layout.cut is None else ' cut into an open route that ends at a wall'}, "
                      f"{'clockwise' if layout.clockwise else 'counter-clockwise'}, {len(layout.centre)} corners "
                      f"({against} turning against the ring), {layout.width:.2f} m wide, "
                      f"{len(layout.obstacles)} obstacles, {len(layout.dead_ends)} dead ends"),
@@ -322,7 +368,7 @@ def _obstacle(rng, width: float, at: np.ndarray, d: np.ndarray, normal: np.ndarr
 # -- walls ----------------------------------------------------------------------------------------
 def _walls(layout: Layout) -> list[Wall]:
     """Both walls of every leg (their centre lines offset by half the width plus half a wall), cut
-    where a dead end opens, and each dead end's two side walls and end wall."""
+    where a dead end opens, each dead end's two side walls and end wall, and an open route's end wall."""
     centre, width, height, t = layout.centre, layout.width, layout.wall_height, WALL_THICKNESS
     n = len(centre)
     offset = width / 2 + t / 2
@@ -343,6 +389,8 @@ def _walls(layout: Layout) -> list[Wall]:
             walls += [_wall(p, q, height) for p, q in pieces]
     for e in layout.dead_ends:
         walls += _dead_end_walls(centre, width, e, height)
+    if layout.cut is not None:
+        walls.append(_wall(*layout.cut, height))
     return walls
 
 
