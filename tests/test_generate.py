@@ -17,8 +17,10 @@ from torchrl_explore.worlds.generate import (
     WALL_THICKNESS,
     WIDTH,
     build_world,
+    open_route,
     random_layout,
     random_world,
+    training_pool,
 )
 
 SEEDS = range(80)
@@ -129,6 +131,54 @@ def test_dead_ends_open_off_the_ring_and_end_in_a_wall(drawn):
             assert clearance(world, far + 0.5 * WALL_THICKNESS * axis) < 0
             ends += 1
     assert ends >= 10
+
+
+def test_an_open_route_ends_at_a_wall_met_straight_on_and_keeps_its_passages_free(drawn):
+    """Cut at the end of a leg's straight part: the last stretch is straight, a wall stands right
+    past the route's end across the whole corridor, and every passage before it stays free."""
+    legs = set()
+    for seed, (layout, _) in enumerate(drawn[:40]):
+        cut = open_route(layout, np.random.default_rng(seed))
+        world = build_world(cut)
+        route = Route.of(world)
+        assert not world.loop and route.length < Route.of(build_world(layout)).length
+        end, heading = np.array(route.point_at(route.length)[:2]), route.point_at(route.length)[2]
+        ahead = np.array([np.cos(heading), np.sin(heading)])
+        assert clearance(world, end + 0.5 * WALL_THICKNESS * ahead) < 0, world.description  # inside the end wall
+        assert _free_runs(world, end - 0.3 * ahead, np.array([-ahead[1], ahead[0]]), layout.width / 2 + WALL_THICKNESS) == [
+            pytest.approx(layout.width, abs=0.02)], world.description  # the corridor runs up to it, unobstructed
+        assert clearance(world, end - 0.6 * ahead) == pytest.approx(0.6, abs=0.02)  # met straight on
+        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length - 0.5, 0.05))
+        assert nearest >= MIN_GAP / 2 - 1e-3, world.description
+        legs.add(int(np.argmin([np.linalg.norm(end - c) for c in layout.centre])) == 0)
+    assert legs == {True, False}  # ends on the first leg (a straight dead end) and on later ones
+
+
+def test_a_pool_with_open_routes_holds_the_same_rings_and_that_share_cut():
+    rings, mixed = training_pool(4, 60), training_pool(4, 60, open_routes=0.25)
+    cut = [not w.loop for w in mixed]
+    assert all(r.loop for r in rings) and 8 <= sum(cut) <= 22
+    for ring, world, is_cut in zip(rings, mixed, cut):
+        walls = world.to_dict()["walls"]
+        assert (walls[:-1] if is_cut else walls) == ring.to_dict()["walls"]
+    assert training_pool(4, 20, open_routes=0.25) == mixed[:20]
+    with pytest.raises(ValueError, match="open_routes is a share"):
+        training_pool(4, 2, open_routes=1.5)
+
+
+def test_the_expert_drives_an_open_route_to_its_end():
+    from torchrl_explore.control.evaluation import REACHED_END
+
+    world = random_world(np.random.default_rng(9), open_end=True)
+    env = CorridorEnv(world, max_episode_steps=2000)
+    _, info = env.reset(seed=0)
+    expert, length = Expert(world), env.route.length
+    for _ in range(2000):
+        _, _, terminated, _, info = env.step(expert.act(info["pose"]))
+        if terminated:
+            break
+    env.close()
+    assert info["progress"] >= REACHED_END * length, (world.description, info)
 
 
 def _expert_laps(seed: int) -> None:

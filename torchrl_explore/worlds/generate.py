@@ -155,9 +155,10 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     its route cut there: an open corridor that ends at a wall, met straight on (on the first leg,
     the start's, a straight dead end like the straight corridor; on a later one, after corners).
 
-    The wall stands 0.15 m past the leg's straight part, where no obstacle, detour or dead-end
-    opening reaches (they keep to the straight part's slots), so the route's last stretch is
-    straight and the corridor's walls close round the end wall on both sides.
+    The wall stands where the leg's straight part ends, before the inner wall turns into the
+    corner and past the last obstacle, detour or dead-end opening (they keep to the straight
+    part's slots), so the corridor's walls close round it on both sides; the route's last 0.6 m
+    run down the centre line to its face.
     """
     centre, n = layout.centre, len(layout.centre)
     leg = int(rng.integers(0, n))
@@ -165,12 +166,12 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     length = float(np.linalg.norm(b - a))
     d = (b - a) / length
     reach = (layout.width / 2 + WALL_THICKNESS) * np.tan(np.radians(abs(layout.turns[(leg + 1) % n])) / 2)
-    at = a + (length - reach + 0.15) * d
-    normal = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
+    at = a + (length - reach - 0.1) * d
+    half = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
     ahead = [j for j, p in enumerate(layout.route) if np.array_equal(p, b)] if leg < n - 1 else [len(layout.route)]
     face = at - WALL_THICKNESS / 2 * d
-    route = np.concatenate([layout.route[:ahead[0]], face[None]])
-    return dataclasses.replace(layout, route=route, cut=np.stack([at - normal, at + normal]))
+    route = np.concatenate([layout.route[:ahead[0]], [face - 0.6 * d, face]])
+    return dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
 
 
 def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
