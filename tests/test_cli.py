@@ -51,6 +51,19 @@ def test_worlds_generate_writes_a_file_that_loads_back_as_the_seeds_world(tmp_pa
     assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3").to_dict()
 
 
+def test_worlds_generate_open_end_writes_the_seeds_ring_cut_into_an_open_route(tmp_path):
+    import numpy as np
+
+    from torchrl_explore.worlds import load_world
+    from torchrl_explore.worlds.generate import random_world
+
+    out = tmp_path / "w.json"
+    assert main(["worlds", "generate", "--seed", "3", "--open-end", "--out", str(out)]) == 0
+    world = load_world(out)
+    assert not world.loop
+    assert world.to_dict() == random_world(np.random.default_rng(3), name="random_3", open_end=True).to_dict()
+
+
 def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
     from torchrl_explore.batched import BatchedCorridorEnv
     from torchrl_explore.worlds import load_world
@@ -60,6 +73,10 @@ def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
     assert [f.name for f in files] == ["pool3_random-0.json", "pool3_random-1.json"]
     trained_on = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=4).worlds[:2]
     assert [load_world(f).to_dict()["walls"] for f in files] == [w.to_dict()["walls"] for w in trained_on]
+    assert main(["worlds", "pool", "--seed", "3", "--count", "6", "--open-routes", "0.5", "--out", str(tmp_path / "o")]) == 0
+    opened = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=6, open_routes=0.5).worlds
+    assert [load_world(f).to_dict() == w.to_dict() for f, w in zip(sorted((tmp_path / "o").glob("*.json")), opened)] == [True] * 6
+    assert 0 < sum(not w.loop for w in opened) < 6
     assert main(["worlds", "pool", "--count", "0", "--out", str(tmp_path / "none")]) == 2
     assert "--count must be >= 1" in capsys.readouterr().err and not (tmp_path / "none").exists()
 

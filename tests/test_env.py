@@ -261,6 +261,24 @@ def test_random_worlds_change_every_episode_and_the_expert_gets_round():
     assert len(names) == 3
 
 
+def test_open_routes_cut_that_share_of_the_random_worlds():
+    def worlds(**options):
+        env = CorridorEnv("random", **options)
+        drawn = []
+        for seed in range(6):
+            env.reset(seed=seed)
+            drawn.append(env.world)
+        env.close()
+        return drawn
+
+    rings, opened, half = worlds(), worlds(open_routes=1.0), worlds(open_routes=0.5)
+    assert all(w.loop for w in rings) and not any(w.loop for w in opened)
+    assert 0 < sum(not w.loop for w in half) < 6
+    assert [w.walls for w in worlds()] == [w.walls for w in rings]  # seeded
+    with pytest.raises(ValueError, match="open_routes is a share"):
+        CorridorEnv("random", open_routes=-0.1)
+
+
 def test_a_list_of_worlds_draws_one_per_episode():
     env = CorridorEnv(["straight_corridor", "circular_corridor"])
     seen = set()
