@@ -133,25 +133,28 @@ def test_dead_ends_open_off_the_ring_and_end_in_a_wall(drawn):
     assert ends >= 10
 
 
-def test_an_open_route_ends_at_a_wall_met_straight_on_and_keeps_its_passages_free(drawn):
-    """Cut at the end of a leg's straight part: the last stretch is straight, a wall stands right
-    past the route's end across the whole corridor, and every passage before it stays free."""
-    legs = set()
+def test_an_open_route_ends_before_a_wall_across_the_corridor_and_keeps_its_passages_free(drawn):
+    """Cut where a leg's straight part ends: a wall stands END_SHORT past the route's end across
+    the whole corridor, the route starts at the start pose, and every passage on it stays free."""
+    from torchrl_explore.worlds.generate import END_SHORT
+
+    first_leg = set()
     for seed, (layout, _) in enumerate(drawn[:40]):
         cut = open_route(layout, np.random.default_rng(seed))
         world = build_world(cut)
         route = Route.of(world)
         assert not world.loop and route.length < Route.of(build_world(layout)).length
-        end, heading = np.array(route.point_at(route.length)[:2]), route.point_at(route.length)[2]
-        ahead = np.array([np.cos(heading), np.sin(heading)])
-        assert clearance(world, end + 0.5 * WALL_THICKNESS * ahead) < 0, world.description  # inside the end wall
-        assert _free_runs(world, end - 0.3 * ahead, np.array([-ahead[1], ahead[0]]), layout.width / 2 + WALL_THICKNESS) == [
+        assert route.point_at(0.0)[:2] == pytest.approx(world.start_poses[0][:2])
+        d = (cut.cut[1] - cut.cut[0])[::-1] * [1, -1] / np.linalg.norm(cut.cut[1] - cut.cut[0])  # along the leg
+        end = np.array(route.point_at(route.length)[:2])
+        assert clearance(world, end + (END_SHORT + 0.5 * WALL_THICKNESS) * d) < 0, world.description  # in the wall
+        assert clearance(world, end) == pytest.approx(min(END_SHORT, layout.width / 2), abs=0.01)
+        assert _free_runs(world, end + 0.5 * d, np.array([-d[1], d[0]]), layout.width / 2 + WALL_THICKNESS) == [
             pytest.approx(layout.width, abs=0.02)], world.description  # the corridor runs up to it, unobstructed
-        assert clearance(world, end - 0.6 * ahead) == pytest.approx(0.6, abs=0.02)  # met straight on
-        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length - 0.5, 0.05))
+        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length, 0.05))
         assert nearest >= MIN_GAP / 2 - 1e-3, world.description
-        legs.add(int(np.argmin([np.linalg.norm(end - c) for c in layout.centre])) == 0)
-    assert legs == {True, False}  # ends on the first leg (a straight dead end) and on later ones
+        first_leg.add(len(world.route) == 2)
+    assert first_leg == {True, False}  # ends on the first leg (a straight dead end) and on later ones
 
 
 def test_a_pool_with_open_routes_holds_the_same_rings_and_that_share_cut():

@@ -50,6 +50,10 @@ CORNER_STRAIGHT = 0.8
 DETOUR = 1.0
 """The route reaches an obstacle's gap this far, metres, before the obstacle's centre and leaves
 it as far after."""
+END_SHORT = 0.7
+"""An open route ends this far, metres, before its end wall's face: where a robot driving at the
+wall stops (the 0.6 m min-depth rule, the camera 0.1 m ahead of the base's centre), as the
+straight corridor's route does, so its end (90% of it, from the start) is within reach."""
 
 
 @dataclass(frozen=True)
@@ -157,8 +161,8 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
 
     The wall stands where the leg's straight part ends, before the inner wall turns into the
     corner and past the last obstacle, detour or dead-end opening (they keep to the straight
-    part's slots), so the corridor's walls close round it on both sides; the route's last 0.6 m
-    run down the centre line to its face.
+    part's slots), so the corridor's walls close round it on both sides. The route runs to
+    :data:`END_SHORT` before the wall's face.
     """
     centre, n = layout.centre, len(layout.centre)
     leg = int(rng.integers(0, n))
@@ -169,8 +173,8 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     at = a + (length - reach - 0.1) * d
     half = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
     ahead = [j for j, p in enumerate(layout.route) if np.array_equal(p, b)] if leg < n - 1 else [len(layout.route)]
-    face = at - WALL_THICKNESS / 2 * d
-    route = np.concatenate([layout.route[:ahead[0]], [face - 0.6 * d, face]])
+    end = at - (WALL_THICKNESS / 2 + END_SHORT) * d
+    route = np.concatenate([layout.route[:ahead[0]], end[None]])
     return dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
 
 
@@ -193,6 +197,8 @@ def build_world(layout: Layout, name: str = "random") -> World:
     route = layout.route
     heading = math.atan2(*(route[1] - route[0])[::-1])
     start = route[0] + 0.4 * (route[1] - route[0]) / np.linalg.norm(route[1] - route[0])
+    if layout.cut is not None:  # an open route's progress counts from the start, as the straight corridor's
+        route = np.concatenate([start[None], route[1:]])
     against = int((layout.turns * (-1 if layout.clockwise else 1) < 0).sum())  # right-hand corners of a CCW ring
     data = World(
         name=name,
