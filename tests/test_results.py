@@ -129,9 +129,11 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
 
 
 SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
+RESULTS = sorted((Path(__file__).parents[1] / "data" / "policies").rglob("*.pt"))
+"""Measured policies kept in the repository, not the package (README: open routes in the explorer's pool)."""
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", SHIPPED + RESULTS, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
     drives its world's first 60 steps in the pybullet env without a crash (its full evaluation:
@@ -143,7 +145,7 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     assert path.stat().st_size <= 20e6
     perception, actor, meta = run_folder.load_policy(path)
     world = policy_group(path).removesuffix("-batched")
-    if world == "explorer":
+    if world == "explorer" or path.parent.name == "explorer-open":
         assert meta["world"] == "random"
         world = Path(__file__).parents[1] / "data" / "worlds" / "hexagon_ring.json"
     else:
