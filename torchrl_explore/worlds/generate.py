@@ -108,6 +108,13 @@ def turns(centre: np.ndarray) -> np.ndarray:
     return np.degrees((turn + math.pi) % (2 * math.pi) - math.pi)
 
 
+def _corner_reach(width: float, turn):
+    """How far along each leg, metres, a corner turning by ``turn`` degrees (either way) bends the
+    wall on the inside of the turn (out to that wall's back face): the corner's part of the leg,
+    which is not straight."""
+    return (width / 2 + WALL_THICKNESS) * np.tan(np.radians(np.abs(turn)) / 2)
+
+
 POOL_STREAM = 0x9001
 """Second word of a training pool's seed (``default_rng([seed, POOL_STREAM])``): a stream apart
 from ``default_rng(seed)``, so no pool ever holds the world of ``worlds generate --seed``."""
@@ -169,12 +176,12 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     a, b = centre[leg], centre[(leg + 1) % n]
     length = float(np.linalg.norm(b - a))
     d = (b - a) / length
-    reach = (layout.width / 2 + WALL_THICKNESS) * np.tan(np.radians(abs(layout.turns[(leg + 1) % n])) / 2)
-    at = a + (length - reach - 0.1) * d
+    at = a + (length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1) * d
     half = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
-    ahead = [j for j, p in enumerate(layout.route) if np.array_equal(p, b)] if leg < n - 1 else [len(layout.route)]
+    # the route up to the next corner (it holds every corner as it is, then the leg's detours)
+    stop = next(j for j, p in enumerate(layout.route) if np.array_equal(p, b)) if leg < n - 1 else len(layout.route)
     end = at - (WALL_THICKNESS / 2 + END_SHORT) * d
-    route = np.concatenate([layout.route[:ahead[0]], end[None]])
+    route = np.concatenate([layout.route[:stop], end[None]])
     return dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
 
 
@@ -226,7 +233,7 @@ def _centre_line(rng, width: float, rectilinear: bool) -> np.ndarray:
         heading = np.cumsum(np.radians(turn))
         legs = np.stack([np.cos(heading), np.sin(heading)], axis=1)  # leg i follows the turn at corner i
         # Each leg must hold both corners' wall offsets and a straight part between them.
-        reach = (width / 2 + WALL_THICKNESS) * np.tan(np.radians(np.abs(turn)) / 2)
+        reach = _corner_reach(width, turn)
         least = reach + np.roll(reach, -1) + CORNER_STRAIGHT
         length = least + rng.uniform(0.5, 7.0, len(turn))
         # Close the ring: the nearest lengths whose legs sum to zero (a least-squares projection).
@@ -276,7 +283,7 @@ def _fits(corners: np.ndarray, width: float) -> bool:
 def _features(rng, centre: np.ndarray, width: float, obstacles: bool, dead_ends: bool):
     """Dead ends and obstacles in slots along the straight parts of the legs; the route through them."""
     n = len(centre)
-    reach = (width / 2 + WALL_THICKNESS) * np.tan(np.radians(np.abs(turns(centre))) / 2)
+    reach = _corner_reach(width, turns(centre))
     ends: list[DeadEnd] = []
     obs: list[Obstacle] = []
     route: list[np.ndarray] = []
