@@ -149,9 +149,10 @@ def test_evaluate_on_the_batched_backend(tmp_path, capsys):
     assert report["backend"] == "batched" and report["world"] == "circular_corridor" and report["loop"]
     assert len(report["episodes"]) == 3 and all(1 <= e["steps"] <= 20 for e in report["episodes"])
     assert all(e["cause"] == "time_limit" for e in report["episodes"])  # the shipped policy drives 20 steps
-    capsys.readouterr()
-    assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--depth-noise", "kinect"]) == 2
-    assert "--depth-noise is applied by the pybullet evaluation only" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--episodes", "2",
+                 "--max-steps", "5", "--depth-noise", "kinect", "--json", str(report_path)]) == 0
+    assert json.loads(report_path.read_text())["depth_noise"] == "kinect"
+    assert "(kinect noise)" in capsys.readouterr().out  # the table names the row
 
 
 def test_worlds_mirror_writes_the_left_right_mirror_image(tmp_path):

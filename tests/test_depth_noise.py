@@ -48,3 +48,31 @@ def test_evaluation_episodes_see_noisy_frames_deterministically():
     assert runs["kinect"][0].trajectory == runs["exact"][0].trajectory  # the expert drives the same path
     assert not torch.equal(kinect, exact) and (kinect == 0).any() and not (exact == 0).any()
     assert torch.equal(kinect, again) and runs["kinect"][0] == runs["again"][0]
+
+
+def test_batched_evaluation_sees_noisy_frames_deterministically(monkeypatch):
+    """``evaluate --backend batched --depth-noise kinect``: the policy's frames are corrupted, the
+    same way for the same seed, and the env's rules still read the exact frames."""
+    from torchrl_explore.batched import evaluation as batched
+    from torchrl_explore.control.evaluation import GreedyPolicy
+    from torchrl_explore.control.run_folder import load_policy
+    from torchrl_explore.control.shipped import policy_path
+
+    perception, actor, _ = load_policy(policy_path("circular_corridor"))
+    policy, real, seen = GreedyPolicy(perception, actor), batched.greedy_actions, []
+
+    def spy(policy, depth, *args):
+        seen.append(depth.clone())
+        return real(policy, depth, *args)
+
+    monkeypatch.setattr(batched, "greedy_actions", spy)
+    runs = {}
+    for name, noise in (("exact", None), ("kinect", "kinect"), ("again", "kinect")):
+        seen.clear()
+        episodes = batched.run_batched_episodes(policy, "circular_corridor", 3, 8, seed=3,
+                                                depth_noise=DEPTH_NOISE.get(noise))
+        runs[name] = (episodes, torch.stack(seen))
+    exact, kinect, again = runs["exact"][1], runs["kinect"][1], runs["again"][1]
+    assert all(e.cause == "time_limit" for e in runs["kinect"][0])  # a hole is no reading, not a wall at 0 m
+    assert not (exact == 0).any() and (kinect == 0).any() and not torch.equal(kinect[0], exact[0])
+    assert torch.equal(kinect, again) and runs["kinect"][0] == runs["again"][0]

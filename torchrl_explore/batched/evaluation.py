@@ -17,6 +17,7 @@ from ..commands import REST
 from ..control.evaluation import Episode, GreedyPolicy
 from ..control.memory import FeatureHistory
 from ..control.network import actor_input
+from ..perception.depth_noise import KinectNoise
 from .env import CAUSES, BatchedCorridorEnv
 
 
@@ -34,7 +35,8 @@ def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
-                         start: str = "jitter", device: str = "cpu", **overrides) -> list[Episode]:
+                         start: str = "jitter", device: str = "cpu", depth_noise: KinectNoise | None = None,
+                         **overrides) -> list[Episode]:
     """``episodes`` greedy episodes of up to ``max_steps`` steps, run side by side.
 
     Args:
@@ -45,6 +47,9 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
         seed: seeds the starts (and the worlds drawn, for a list or "random").
         start: the env's start mode ("jitter" by default, as ``evaluate``).
         device: where the env and the policy's inputs live.
+        depth_noise: a sensor model that corrupts every frame the policy sees (from a generator
+            seeded ``seed``, so the episodes repeat exactly); the env's own rules read the exact
+            frames, as the pybullet evaluation's do.
         overrides: further :class:`~torchrl_explore.envs.EnvConfig` fields.
     """
     if episodes < 1 or max_steps < 1:
@@ -59,8 +64,10 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     paths = [td["info", "pose"][:, :2].cpu()]
     last_action = torch.full((episodes,), REST, device=env.device)
     history = policy.new_history()
+    noise = torch.Generator(device=env.device).manual_seed(seed) if depth_noise is not None else None
     for _ in range(max_steps):
-        td["action"] = last_action = greedy_actions(policy, td["depth"], last_action, history)
+        depth = td["depth"] if depth_noise is None else depth_noise.corrupt(td["depth"], noise)
+        td["action"] = last_action = greedy_actions(policy, depth, last_action, history)
         out = env.step(td)["next"]
         score += torch.where(running, out["reward"][:, 0], 0.0)
         steps += running.long()
