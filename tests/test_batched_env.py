@@ -11,9 +11,9 @@ from tensordict import TensorDict
 
 from conftest import box_room
 from torchrl_explore.batched import CAUSES, BatchedCorridorEnv, PackError, pack_worlds
-from torchrl_explore.envs import CorridorEnv
+from torchrl_explore.envs import REACHED_END, CorridorEnv
 from torchrl_explore.teleop import Expert
-from torchrl_explore.worlds import Obstacle, World, load_world
+from torchrl_explore.worlds import Obstacle, Route, World, load_world
 from torchrl_explore.worlds import clearance as world_clearance
 
 
@@ -202,7 +202,8 @@ def _replay_pybullet_poses(world, steps: int, seed: int, **rules):
 
 @pytest.mark.parametrize("rules", [
     {"reward": "paper", "max_episode_steps": 60},
-    {"reward": "progress", "start": "route", "no_progress_steps": 12, "max_episode_steps": 200},
+    {"reward": "progress", "start": "route", "no_progress_steps": 12, "max_episode_steps": 200,
+     "end_at_route_end": True},  # a loop has no end: the option changes nothing there
 ])
 def test_rules_are_the_pybullet_envs(rules):
     """Given the pybullet robot's poses, the batched env's rewards, ends and info are the pybullet env's."""
@@ -217,6 +218,22 @@ def test_rules_are_the_pybullet_envs(rules):
             assert out["info", key].item() == pytest.approx(info[key], abs=2e-3), key
         assert out["info", "laps"].item() == info["laps"]
         assert out["info", "min_depth"].item() == pytest.approx(info["min_depth"], abs=0.01)
+
+
+@pytest.mark.parametrize("reward", ["paper", "progress"])
+def test_an_open_route_driven_to_its_end_ends_there_without_the_crash_reward(reward):
+    """``end_at_route_end``: both backends end the straight corridor's episode where 90% of its
+    route is driven, with the step's own reward; without it, at the end wall with -50."""
+    rows = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward, end_at_route_end=True)
+    *driving, (last_reward, terminated, _, info, out) = rows
+    assert not any(row[1] or row[2] for row in driving) and len(driving) > 20
+    assert terminated and info["cause"] == "reached_end" and CAUSES[out["info", "cause"].item()] == "reached_end"
+    assert out["terminated"].item() and 0 < last_reward == pytest.approx(out["reward"].item(), abs=2e-3)
+    length = Route.of(load_world("straight_corridor")).length
+    assert REACHED_END * length <= info["progress"] < REACHED_END * length + 0.2
+    *_, (crash_reward, _, _, crash_info, crash_out) = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward)
+    assert crash_info["cause"] == "min_depth" and crash_reward == crash_out["reward"].item() == -50
+    assert crash_info["progress"] > info["progress"]
 
 
 def _ends(world, pose, actions) -> tuple[tuple, tuple]:

@@ -11,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..commands import REST
-from ..envs.corridor_env import EnvConfig
+from ..envs.corridor_env import REACHED_END, EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
 from ..worlds.generate import training_pool
@@ -22,8 +22,8 @@ from .render import DepthRaycaster
 
 #: ``info["cause"]`` codes: index into this tuple ("" while the episode runs). The names are the
 #: pybullet env's ``info["cause"]`` strings.
-CAUSES = ("", "min_depth", "wall_contact", "obstacle_contact", "stuck", "no_progress", "time_limit")
-RUNNING, MIN_DEPTH, WALL_CONTACT, OBSTACLE_CONTACT, STUCK, NO_PROGRESS, TIME_LIMIT = range(len(CAUSES))
+CAUSES = ("", "min_depth", "wall_contact", "obstacle_contact", "stuck", "no_progress", "time_limit", "reached_end")
+RUNNING, MIN_DEPTH, WALL_CONTACT, OBSTACLE_CONTACT, STUCK, NO_PROGRESS, TIME_LIMIT, ROUTE_END = range(len(CAUSES))
 #: Random starts are drawn this many at a time per robot, up to 1000 draws (as the pybullet env).
 _DRAWS_PER_ROUND = 16
 
@@ -58,7 +58,8 @@ class BatchedCorridorEnv(EnvBase):
     ## Rewards, Starting State, Episode End
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or the progress
     reward, -50 and ``terminated`` on ``min_depth``, ``wall_contact``, ``obstacle_contact``,
-    ``stuck`` and ``no_progress``; ``truncated`` at ``max_episode_steps``; starts ``fixed``,
+    ``stuck`` and ``no_progress``; ``terminated`` without it on ``reached_end`` (an open route
+    driven to 90%, with ``end_at_route_end``); ``truncated`` at ``max_episode_steps``; starts ``fixed``,
     ``jitter`` or ``route``. A reset tensordict may hold ``start_pose`` (N, 3) to place the
     robots being reset (only those named by ``"_reset"``, or all); given to this env itself (a
     ``TransformedEnv`` passes its base env only the reset keys).
@@ -251,32 +252,42 @@ class BatchedCorridorEnv(EnvBase):
             torch.linalg.vector_norm(moves[:, 0] - moves[:, -1], dim=-1) < c.stuck_distance)
         no_progress = (st["since_new_ground"] >= c.no_progress_steps) if c.no_progress_steps > 0 else torch.zeros_like(stuck)
         cause = torch.full_like(action, RUNNING)
-        for code, hit in ((NO_PROGRESS, no_progress), (STUCK, stuck), (MIN_DEPTH, min_depth < c.min_depth),
-                          (OBSTACLE_CONTACT, touch == 2), (WALL_CONTACT, touch == 1)):  # the first rule wins
+        for code, hit in ((ROUTE_END, self._reached_end()), (NO_PROGRESS, no_progress), (STUCK, stuck),
+                          (MIN_DEPTH, min_depth < c.min_depth), (OBSTACLE_CONTACT, touch == 2),
+                          (WALL_CONTACT, touch == 1)):  # a later rule wins: contact first, as the pybullet env's
             cause = torch.where(hit, code, cause)
         terminated = cause != RUNNING
+        crashed = terminated & (cause != ROUTE_END)
         truncated = ~terminated & (st["steps"] >= c.max_episode_steps)
         st["cause"] = torch.where(truncated, TIME_LIMIT, cause)
         if c.reward == "progress":
             step_reward = c.step_reward * step_progress / (r.linear_speed * self.sim_config.control_period)
         else:
             step_reward = torch.full_like(min_depth, c.step_reward)
-        reward = torch.where(terminated, c.crash_reward, step_reward)
+        reward = torch.where(crashed, c.crash_reward, step_reward)
         if self.hard_worlds > 0:
-            self._note_outcomes(world, terminated, terminated | truncated)
+            self._note_outcomes(world, crashed, terminated | truncated)
         return TensorDict({
             "depth": depth, "info": self._info(), "reward": reward[:, None],
             "done": (terminated | truncated)[:, None], "terminated": terminated[:, None], "truncated": truncated[:, None],
         }, batch_size=self.batch_size, device=self.device)
 
-    def _note_outcomes(self, world: torch.Tensor, terminated: torch.Tensor, done: torch.Tensor) -> None:
+    def _reached_end(self) -> torch.Tensor:
+        """Robots on an open route that have driven :data:`REACHED_END` of it (``end_at_route_end``)."""
+        st = self._state
+        if not self.config.end_at_route_end:
+            return torch.zeros_like(st["progress"], dtype=torch.bool)
+        world = st["world"]
+        return ~self.packed.loop[world] & (st["progress"] >= REACHED_END * self.packed.route_length[world])
+
+    def _note_outcomes(self, world: torch.Tensor, crashed: torch.Tensor, done: torch.Tensor) -> None:
         """Record, per world, whether the episode that ended there crashed (any crash among
         episodes that end in one world at the same step counts). Counts by world, without a
         boolean index, so a GPU step does not wait on the host."""
         def per_world(robots: torch.Tensor) -> torch.Tensor:
             return torch.zeros(len(self.crashed), device=self.device).index_add_(0, world, robots.float()) > 0
 
-        self.crashed = torch.where(per_world(done), per_world(terminated), self.crashed)
+        self.crashed = torch.where(per_world(done), per_world(crashed), self.crashed)
 
     def _count_new_ground(self) -> None:
         """Grow the (lowest, highest) progress reached by ``no_progress_distance``, else count the step."""

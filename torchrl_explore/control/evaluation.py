@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..commands import REST
-from ..envs import CorridorEnv
+from ..envs import REACHED_END, CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
 from ..worlds import RANDOM_WORLDS, load_world
 from .memory import FeatureHistory
@@ -76,9 +76,6 @@ class GreedyPolicy:
         return int(self.act(depth)["action"])
 
 
-REACHED_END = 0.9
-"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
-robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
 MIN_PROGRESS_RATIO = 0.5
 """A loop episode that survives the time limit meets the goal only if its route progress is at
 least this share of the distance it drove; below it, the robot was circling (a policy that always

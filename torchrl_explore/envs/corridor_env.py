@@ -58,6 +58,13 @@ class EnvConfig:
     """Half-width of the uniform heading noise of "jitter" / "route" starts, radians."""
     start_clearance: float = 0.45
     """Random starts closer than this to a wall or obstacle are drawn again, metres."""
+    end_at_route_end: bool = False
+    """On an open route (a world whose route is not a loop), end the episode once its route
+    progress reaches :data:`REACHED_END` of the route's length: terminated, cause
+    ``"reached_end"``, the step's own reward and no ``crash_reward``. Off, a dead end's episode
+    ends at its end wall by the min-depth rule (-50) like any crash, so nothing in the rewards
+    tells driving to the end from turning into the side wall short of it. Off by default (the
+    paper's rules)."""
     open_routes: float = 0.0
     """Share of the random worlds (world ``"random"``) cut into an open route that ends at a wall
     (``worlds generate --open-end``): rings alone have no end, so a policy trained on them turns
@@ -75,6 +82,11 @@ class EnvConfig:
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
+
+
+REACHED_END = 0.9
+"""An open (non-loop) route counts as driven to its end from this fraction of its length on: the
+robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
 
 
 def nearest_reading(depth: np.ndarray) -> float:
@@ -123,7 +135,8 @@ class CorridorEnv(gym.Env):
     the base touches a wall (``"wall_contact"``) or an obstacle (``"obstacle_contact"``); the
     robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
     in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
-    by default).
+    by default). With ``end_at_route_end``, an open route's episode also ends, without the -50,
+    once 90% of the route is driven (``"reached_end"``).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
@@ -249,11 +262,14 @@ class CorridorEnv(gym.Env):
         ep.count_new_ground(self.config.no_progress_distance)
 
         cause = self._crash_cause(depth)
+        crashed = cause is not None
+        if not crashed and self._reached_end():
+            cause = "reached_end"
         terminated = cause is not None
         truncated = not terminated and ep.steps >= self.config.max_episode_steps
         if truncated:
             cause = "time_limit"
-        if terminated:
+        if crashed:
             reward = self.config.crash_reward
         elif self.config.reward == "progress":
             reward = self.config.step_reward * advance / (r.linear_speed * self.sim.sim_config.control_period)
@@ -350,6 +366,10 @@ class CorridorEnv(gym.Env):
         if 0 < self.config.no_progress_steps <= self._episode.since_new_ground:
             return "no_progress"
         return None
+
+    def _reached_end(self) -> bool:
+        return (self.config.end_at_route_end and not self.world.loop
+                and self._episode.progress >= REACHED_END * self.route.length)
 
     def _draw_start(self) -> tuple[float, float, float]:
         c, rng, world = self.config, self.np_random, self.world
