@@ -62,6 +62,9 @@ def test_worlds_generate_open_end_writes_the_seeds_ring_cut_into_an_open_route(t
     world = load_world(out)
     assert not world.loop
     assert world.to_dict() == random_world(np.random.default_rng(3), name="random_3", open_end=True).to_dict()
+    assert main(["worlds", "generate", "--seed", "3", "--corner-obstacle", "--out", str(out)]) == 0
+    assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3",
+                                                     corner_obstacle=True).to_dict()
 
 
 def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
@@ -77,6 +80,9 @@ def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
     opened = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=6, open_routes=0.5).worlds
     assert [load_world(f).to_dict() == w.to_dict() for f, w in zip(sorted((tmp_path / "o").glob("*.json")), opened)] == [True] * 6
     assert 0 < sum(not w.loop for w in opened) < 6
+    assert main(["worlds", "pool", "--seed", "3", "--count", "3", "--corner-obstacles", "1", "--out", str(tmp_path / "c")]) == 0
+    near = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=3, corner_obstacles=1.0).worlds
+    assert [load_world(f).to_dict() for f in sorted((tmp_path / "c").glob("*.json"))] == [w.to_dict() for w in near]
     assert main(["worlds", "pool", "--count", "0", "--out", str(tmp_path / "none")]) == 2
     assert "--count must be >= 1" in capsys.readouterr().err and not (tmp_path / "none").exists()
 

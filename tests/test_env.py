@@ -279,6 +279,20 @@ def test_open_routes_cut_that_share_of_the_random_worlds():
         CorridorEnv("random", open_routes=-0.1)
 
 
+def test_corner_obstacles_add_one_to_that_share_of_the_random_worlds():
+    from torchrl_explore.worlds.generate import random_world
+
+    env = CorridorEnv("random", corner_obstacles=1.0)
+    for seed in range(3):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)  # what the env drew: the share's draw, then the world
+        assert rng.random() < 1.0
+        assert env.world.to_dict() == random_world(rng, corner_obstacle=True).to_dict()
+    env.close()
+    with pytest.raises(ValueError, match="corner_obstacles is a share"):
+        CorridorEnv("random", corner_obstacles=1.5)
+
+
 def test_a_list_of_worlds_draws_one_per_episode():
     env = CorridorEnv(["straight_corridor", "circular_corridor"])
     seen = set()

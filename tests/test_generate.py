@@ -16,10 +16,13 @@ from torchrl_explore.worlds.generate import (
     MIN_GAP,
     WALL_THICKNESS,
     WIDTH,
+    PAST_CORNER,
     build_world,
+    obstacle_past_corner,
     open_route,
     random_layout,
     random_world,
+    route_clearance,
     training_pool,
 )
 
@@ -169,6 +172,52 @@ def test_a_pool_with_open_routes_holds_the_same_rings_and_that_share_cut():
         training_pool(4, 2, open_routes=1.5)
 
 
+def test_an_obstacle_past_a_corner_stands_where_the_slots_never_put_one_and_the_route_passes_it(drawn):
+    """One more obstacle PAST_CORNER past a corner's bend (not on the start's leg), nearer the
+    corner than any slot's obstacle can be; the walls stay, the route keeps its 0.45 m."""
+    from torchrl_explore.worlds.generate import SLOT, _corner_reach
+
+    added = 0
+    for seed, (layout, world) in enumerate(drawn[:30]):
+        near = obstacle_past_corner(layout, np.random.default_rng(seed))
+        if near is layout:
+            continue
+        added += 1
+        assert near.obstacles[:-1] == layout.obstacles and len(near.obstacles) == len(layout.obstacles) + 1
+        built = build_world(near)
+        assert built.walls == world.walls and route_clearance(built) >= MIN_GAP / 2 - 1e-3, built.description
+        centre, n = near.centre, len(near.centre)
+        reach = _corner_reach(near.width, near.turns)
+        new = np.asarray(near.obstacles[-1].center)
+        for leg in range(1, n):  # the leg it stands on: the one whose frame holds it
+            a, b = centre[leg], centre[(leg + 1) % n]
+            d = (b - a) / np.linalg.norm(b - a)
+            along, across = np.dot(new - a, d), np.dot(new - a, [-d[1], d[0]])
+            if 0 <= along <= np.linalg.norm(b - a) and abs(across) < near.width / 2:
+                break
+        else:
+            raise AssertionError(f"the new obstacle is on no leg but the first: {built.description}")
+        assert reach[leg] + PAST_CORNER[0] - 1e-6 <= along <= reach[leg] + PAST_CORNER[1] + 1e-6
+        assert along < reach[leg] + 0.3 + SLOT / 2  # a slot's obstacle stands at least this far
+    assert added >= 25
+
+
+def test_a_pool_with_corner_obstacles_holds_the_same_walls_and_cuts():
+    plain, near = training_pool(4, 40, open_routes=0.25), training_pool(4, 40, open_routes=0.25, corner_obstacles=0.5)
+    more = [len(b.obstacles) - len(a.obstacles) for a, b in zip(plain, near)]
+    assert [a.walls for a in plain] == [b.walls for b in near] and set(more) == {0, 1} and 10 <= sum(more) <= 30
+    assert all(a.obstacles == b.obstacles[: len(a.obstacles)] for a, b in zip(plain, near))
+    assert training_pool(4, 10, open_routes=0.25, corner_obstacles=0.5) == near[:10]
+    with pytest.raises(ValueError, match="corner_obstacles is a share"):
+        training_pool(4, 2, corner_obstacles=2.0)
+
+
+def test_the_expert_laps_a_world_with_an_obstacle_past_a_corner():
+    world = random_world(np.random.default_rng(7), corner_obstacle=True)
+    assert len(world.obstacles) == len(random_world(np.random.default_rng(7)).obstacles) + 1
+    _expert_lap(world, 7)
+
+
 def test_the_expert_drives_an_open_route_to_its_end():
     from torchrl_explore.control.evaluation import REACHED_END
 
@@ -185,7 +234,10 @@ def test_the_expert_drives_an_open_route_to_its_end():
 
 
 def _expert_laps(seed: int) -> None:
-    world = random_world(np.random.default_rng(seed))
+    _expert_lap(random_world(np.random.default_rng(seed)), seed)
+
+
+def _expert_lap(world, seed: int) -> None:
     env = CorridorEnv(world, max_episode_steps=2000)
     _, info = env.reset(seed=0)
     expert, length = Expert(world), env.route.length

@@ -69,6 +69,10 @@ class EnvConfig:
     """Share of the random worlds (world ``"random"``) cut into an open route that ends at a wall
     (``worlds generate --open-end``): rings alone have no end, so a policy trained on them turns
     at every wall ahead as if at a corner, short of a dead end's end."""
+    corner_obstacles: float = 0.0
+    """Share of the random worlds given one more obstacle just past a corner, in view as the
+    robot comes round it (``worlds generate --corner-obstacle``), where the generator's own
+    obstacles never stand."""
 
     def __post_init__(self):
         if self.reward not in REWARDS:
@@ -77,8 +81,9 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
-        if not 0.0 <= self.open_routes <= 1.0:
-            raise ValueError(f"EnvConfig.open_routes is a share of worlds, from 0 to 1; got {self.open_routes!r}")
+        for name in ("open_routes", "corner_obstacles"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"EnvConfig.{name} is a share of worlds, from 0 to 1; got {getattr(self, name)!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -335,10 +340,16 @@ class CorridorEnv(gym.Env):
 
     # -- internals -------------------------------------------------------------------------------
     def _random_world(self) -> World:
-        """A new random world, cut into an open route for a share ``open_routes`` of them (no draw
-        for that at 0, so a seed gives the same worlds as before the option existed)."""
-        share = self.config.open_routes
-        return random_world(self.np_random, open_end=share > 0 and bool(self.np_random.random() < share))
+        """A new random world, with an obstacle past a corner for a share ``corner_obstacles`` of
+        them and cut into an open route for a share ``open_routes`` (no draw for either at 0, so a
+        seed gives the same worlds as before the options existed)."""
+        rng = self.np_random
+
+        def draw(share: float) -> bool:
+            return share > 0 and bool(rng.random() < share)
+
+        near, cut = draw(self.config.corner_obstacles), draw(self.config.open_routes)
+        return random_world(rng, open_end=cut, corner_obstacle=near)
 
     def _set_world(self, world: World) -> None:
         """Build ``world``'s simulation (replacing the current one, unless it is that world)."""

@@ -13,7 +13,9 @@ boxes, cylinders):
   leaving a free gap of at least 0.9 m that the route weaves through;
 - on request, a wall across the ring at the end of one of its legs, so the ring becomes an open
   corridor whose route ends at a wall (as the straight corridor's does): a ring has no end, so a
-  policy trained on rings alone takes every wall ahead for a corner and turns before it.
+  policy trained on rings alone takes every wall ahead for a corner and turns before it;
+- on request, one more obstacle just past a corner, in view as the robot comes round it, which
+  the slots along the legs never place (their nearest is 3.2 m past a 2.4 m ring's corner).
 
 The route is the ring's centre line, stepping aside through each obstacle's free gap, so the
 route keeps at least 0.45 m from every wall and obstacle. Any layout that breaks a rule (legs too
@@ -29,7 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .world import Obstacle, Wall, World, parse_world
+from .route import Route
+from .world import Obstacle, Wall, World, clearance, parse_world
 
 WIDTH = (1.4, 2.6)
 """Range of the corridor width (wall face to wall face), metres."""
@@ -50,6 +53,10 @@ CORNER_STRAIGHT = 0.8
 DETOUR = 1.0
 """The route reaches an obstacle's gap this far, metres, before the obstacle's centre and leaves
 it as far after."""
+PAST_CORNER = (0.5, 1.1)
+"""How far past the end of a corner's bend (where the inner wall turns), metres, the obstacle of
+:func:`obstacle_past_corner` stands: 1.8-2.4 m past a 90-degree corner's point in a 2.4 m ring,
+as in the obstacle world, where the slots along the legs never put one."""
 END_SHORT = 0.7
 """An open route ends this far, metres, before its end wall's face: where a robot driving at the
 wall stops (the 0.6 m min-depth rule, the camera 0.1 m ahead of the base's centre), as the
@@ -125,21 +132,31 @@ OPEN_STREAM = 0x9002
 stream apart from the rings', so a pool with ``open_routes`` holds the same rings as one without."""
 
 
-def training_pool(seed: int, count: int, open_routes: float = 0.0) -> list[World]:
+CORNER_STREAM = 0x9003
+"""Second word of the stream that picks which pool worlds get an obstacle past a corner, and
+draws it: apart from the rings' and the cuts', so neither changes with the share."""
+
+
+def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstacles: float = 0.0) -> list[World]:
     """The first ``count`` worlds of the pool of random worlds that a run seeded ``seed`` trains on
     (the batched backend's ``world="random"``; ``worlds pool`` writes them as files), a share
-    ``open_routes`` of them cut into open routes (see :func:`open_route`).
+    ``open_routes`` of them cut into open routes (see :func:`open_route`), a share
+    ``corner_obstacles`` with one more obstacle just past a corner (:func:`obstacle_past_corner`).
 
     The pool is drawn in order, so the first ``count`` worlds of a larger pool are these. Driving
     a policy in the worlds it trained on beside unseen ones (``worlds generate``) tells a policy
     that has not learnt to drive from one that does not carry what it learnt to new worlds.
     """
-    if not 0.0 <= open_routes <= 1.0:
-        raise ValueError(f"open_routes is a share of the pool's worlds, from 0 to 1; got {open_routes!r}")
+    for name, share in (("open_routes", open_routes), ("corner_obstacles", corner_obstacles)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"{name} is a share of the pool's worlds, from 0 to 1; got {share!r}")
     rng, cuts = np.random.default_rng([seed, POOL_STREAM]), np.random.default_rng([seed, OPEN_STREAM])
+    near = np.random.default_rng([seed, CORNER_STREAM])
     worlds = []
     for i in range(count):
         layout = random_layout(rng)
+        if near.random() < corner_obstacles:
+            layout = obstacle_past_corner(layout, near)
         if cuts.random() < open_routes:
             layout = open_route(layout, cuts)
         worlds.append(build_world(layout, f"random-{i}"))
@@ -147,7 +164,7 @@ def training_pool(seed: int, count: int, open_routes: float = 0.0) -> list[World
 
 
 def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
-                 dead_ends: bool | None = None, open_end: bool = False) -> World:
+                 dead_ends: bool | None = None, open_end: bool = False, corner_obstacle: bool = False) -> World:
     """A random corridor world (see the module docstring for what it holds).
 
     Args:
@@ -156,9 +173,66 @@ def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: 
         name: the world's name.
         dead_ends: force dead-end side corridors on or off; ``None`` draws it (about half).
         open_end: cut the ring into an open route that ends at a wall (:func:`open_route`).
+        corner_obstacle: one more obstacle just past a corner (:func:`obstacle_past_corner`).
     """
     layout = random_layout(rng, obstacles, dead_ends)
+    if corner_obstacle:
+        layout = obstacle_past_corner(layout, rng)
     return build_world(open_route(layout, rng) if open_end else layout, name)
+
+
+def obstacle_past_corner(layout: Layout, rng: np.random.Generator) -> Layout:
+    """The layout with one more obstacle :data:`PAST_CORNER` past the bend of a random corner
+    (not on the start's leg), against either wall or in mid-corridor as the slots' are, the route
+    stepping aside through its gap: in view as the robot comes round the corner, where the slots
+    never put one.
+
+    Only on a leg whose first slot holds nothing and whose straight part is long enough; a draw
+    whose route would pass nearer than ``MIN_GAP / 2`` to anything is not kept. The layout comes
+    back unchanged where no leg takes one.
+    """
+    centre, n, width = layout.centre, len(layout.centre), layout.width
+    reach = _corner_reach(width, layout.turns)
+    for leg in rng.permutation(np.arange(1, n)):
+        a, b = centre[leg], centre[(leg + 1) % n]
+        length = float(np.linalg.norm(b - a))
+        d = (b - a) / length
+        normal = np.array([-d[1], d[0]])
+        along = reach[leg] + float(rng.uniform(*PAST_CORNER))
+        clear_to = along + DETOUR + SOLID_BETWEEN  # nothing else on the leg up to here
+        if clear_to > length - reach[(leg + 1) % n] or _leg_holds_something(layout, leg, clear_to):
+            continue
+        obstacle, lateral = _obstacle(rng, width, a + along * d, d, normal)
+        gap = [a + max(along - DETOUR, 0.3) * d + lateral * normal, a + (along + DETOUR) * d + lateral * normal]
+        at = next(j for j, p in enumerate(layout.route) if np.array_equal(p, a)) + 1
+        drawn = dataclasses.replace(layout, obstacles=layout.obstacles + (obstacle,),
+                                    route=np.concatenate([layout.route[:at], gap, layout.route[at:]]))
+        if route_clearance(build_world(drawn)) >= MIN_GAP / 2 - 1e-3:
+            return drawn
+    return layout
+
+
+def _leg_holds_something(layout: Layout, leg: int, up_to: float) -> bool:
+    """Whether an obstacle, a dead end's opening or a step of the route aside stands on ``leg``
+    within ``up_to`` metres of its start."""
+    a, b = layout.centre[leg], layout.centre[(leg + 1) % len(layout.centre)]
+    d = (b - a) / np.linalg.norm(b - a)
+    normal = np.array([-d[1], d[0]])
+
+    def on_leg(xy) -> bool:
+        rel = np.asarray(xy) - a
+        return 0.0 <= float(np.dot(rel, d)) <= up_to and abs(float(np.dot(rel, normal))) < layout.width / 2
+
+    return (any(e.leg == leg and e.along - e.width / 2 < up_to for e in layout.dead_ends)
+            or any(on_leg(o.center) for o in layout.obstacles)
+            or any(on_leg(p) and not np.array_equal(p, a) for p in layout.route))
+
+
+def route_clearance(world: World, step: float = 0.05) -> float:
+    """The least distance, metres, from the world's route (sampled every ``step``) to a wall or
+    obstacle: at least ``MIN_GAP / 2`` on every generated route."""
+    route = Route.of(world)
+    return min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length, step))
 
 
 def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
