@@ -72,9 +72,7 @@ def test_widths_and_heights_span_their_ranges(drawn):
 def test_the_route_keeps_half_the_least_gap_from_everything(drawn):
     """Every passage the route takes, beside obstacles and round corners, is at least 0.9 m wide."""
     for layout, world in drawn:
-        route = Route.of(world)
-        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length, 0.05))
-        assert nearest >= MIN_GAP / 2 - 1e-3, world.description
+        assert route_clearance(world) >= MIN_GAP / 2 - 1e-3, world.description
 
 
 def _free_runs(world, centre, direction, half: float) -> list[float]:
@@ -154,8 +152,7 @@ def test_an_open_route_ends_before_a_wall_across_the_corridor_and_keeps_its_pass
         assert clearance(world, end) == pytest.approx(min(END_SHORT, layout.width / 2), abs=0.01)
         assert _free_runs(world, end + 0.5 * d, np.array([-d[1], d[0]]), layout.width / 2 + WALL_THICKNESS) == [
             pytest.approx(layout.width, abs=0.02)], world.description  # the corridor runs up to it, unobstructed
-        nearest = min(clearance(world, route.point_at(s)[:2]) for s in np.arange(0.0, route.length, 0.05))
-        assert nearest >= MIN_GAP / 2 - 1e-3, world.description
+        assert route_clearance(world) >= MIN_GAP / 2 - 1e-3, world.description
         first_leg.add(len(world.route) == 2)
     assert first_leg == {True, False}  # ends on the first leg (a straight dead end) and on later ones
 
