@@ -200,7 +200,7 @@ def obstacle_past_corner(layout: Layout, rng: np.random.Generator) -> Layout:
         normal = np.array([-d[1], d[0]])
         along = reach[leg] + float(rng.uniform(*PAST_CORNER))
         clear_to = along + DETOUR + SOLID_BETWEEN  # nothing else on the leg up to here
-        if clear_to > length - reach[(leg + 1) % n] or _leg_holds_something(layout, leg, clear_to):
+        if clear_to > length - reach[(leg + 1) % n] or _leg_holds_something(layout, leg, d, normal, clear_to):
             continue
         obstacle, lateral = _obstacle(rng, width, a + along * d, d, normal)
         gap = [a + max(along - DETOUR, 0.3) * d + lateral * normal, a + (along + DETOUR) * d + lateral * normal]
@@ -212,12 +212,10 @@ def obstacle_past_corner(layout: Layout, rng: np.random.Generator) -> Layout:
     return layout
 
 
-def _leg_holds_something(layout: Layout, leg: int, up_to: float) -> bool:
+def _leg_holds_something(layout: Layout, leg: int, d: np.ndarray, normal: np.ndarray, up_to: float) -> bool:
     """Whether an obstacle, a dead end's opening or a step of the route aside stands on ``leg``
-    within ``up_to`` metres of its start."""
-    a, b = layout.centre[leg], layout.centre[(leg + 1) % len(layout.centre)]
-    d = (b - a) / np.linalg.norm(b - a)
-    normal = np.array([-d[1], d[0]])
+    (direction ``d``, left ``normal``) within ``up_to`` metres of its start."""
+    a = layout.centre[leg]
 
     def on_leg(xy) -> bool:
         rel = np.asarray(xy) - a
