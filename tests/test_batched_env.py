@@ -351,8 +351,9 @@ def test_perception_maps_each_frame_once_on_partial_resets():
     assert seen == expected
 
 
-def test_greedy_episodes_on_the_batched_backend():
-    """``evaluate``'s episodes, all at once: a shipped policy drives, each episode is scored alone."""
+def test_greedy_episodes_on_the_batched_backend(capsys):
+    """``evaluate``'s episodes, all at once: a shipped policy drives, each episode is scored alone;
+    a progress bar over the steps on request, none by default."""
     from torchrl_explore.batched.evaluation import greedy_actions, run_batched_episodes
     from torchrl_explore.control.evaluation import GreedyPolicy
     from torchrl_explore.control.run_folder import load_policy
@@ -362,7 +363,12 @@ def test_greedy_episodes_on_the_batched_backend():
     policy = GreedyPolicy(perception, actor)
     frames = BatchedCorridorEnv("circular_corridor", num_envs=4, start="route").reset()["depth"]
     assert greedy_actions(policy, frames).tolist() == [policy(f.numpy()) for f in frames]  # one by one alike
-    episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=60, seed=1)
+    capsys.readouterr()
+    episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=60, seed=1, progress=True)
+    assert "evaluate circular_corridor" in capsys.readouterr().err
+    quiet = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=60, seed=1)
+    assert "evaluate" not in capsys.readouterr().err
+    assert [e.summary() for e in quiet] == [e.summary() for e in episodes]  # the bar changes nothing
     assert len(episodes) == 3
     for e in episodes:
         assert e.cause in CAUSES[1:] and 1 <= e.steps <= 60 and len(e.trajectory) == e.steps + 1

@@ -158,7 +158,9 @@ def test_evaluate_on_the_batched_backend(tmp_path, capsys):
     assert main(["evaluate", "--policy", "circular_corridor", "--backend", "batched", "--episodes", "2",
                  "--max-steps", "5", "--depth-noise", "kinect", "--json", str(report_path)]) == 0
     assert json.loads(report_path.read_text())["depth_noise"] == "kinect"
-    assert "(kinect noise)" in capsys.readouterr().out  # the table names the row
+    captured = capsys.readouterr()
+    assert "(kinect noise)" in captured.out  # the table names the row
+    assert "evaluate circular_corridor" in captured.err  # and a progress bar ran over the steps
 
 
 def test_worlds_mirror_writes_the_left_right_mirror_image(tmp_path):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
+from tqdm import tqdm
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..commands import REST
@@ -36,7 +37,7 @@ def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
                          start: str = "jitter", device: str = "cpu", depth_noise: KinectNoise | None = None,
-                         **overrides) -> list[Episode]:
+                         progress: bool = False, **overrides) -> list[Episode]:
     """``episodes`` greedy episodes of up to ``max_steps`` steps, run side by side.
 
     Args:
@@ -50,6 +51,8 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
         depth_noise: a sensor model that corrupts every frame the policy sees (from a generator
             seeded ``seed``, so the episodes repeat exactly); the env's own rules read the exact
             frames, as the pybullet evaluation's do.
+        progress: show a tqdm bar over the steps (the episodes run side by side: a bar over
+            episodes would stand at zero until the last one ended).
         overrides: further :class:`~torchrl_explore.envs.EnvConfig` fields.
     """
     if episodes < 1 or max_steps < 1:
@@ -65,20 +68,23 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     last_action = torch.full((episodes,), REST, device=env.device)
     history = policy.new_history()
     noise = torch.Generator(device=env.device).manual_seed(seed) if depth_noise is not None else None
-    for _ in range(max_steps):
-        depth = td["depth"] if depth_noise is None else depth_noise.corrupt(td["depth"], noise)
-        td["action"] = last_action = greedy_actions(policy, depth, last_action, history)
-        out = env.step(td)["next"]
-        score += torch.where(running, out["reward"][:, 0], 0.0)
-        steps += running.long()
-        paths.append(torch.where(running[:, None], out["info", "pose"][:, :2], paths[-1].to(env.device)).cpu())
-        finished = running & out["done"][:, 0]
-        end = TensorDict({k: torch.where(finished.reshape(-1, *[1] * (v.dim() - 1)), v, end[k])
-                          for k, v in out["info"].items()}, [episodes])
-        running &= ~out["done"][:, 0]
-        if not bool(running.any()):
-            break
-        td = out
+    name = env.world_names[0] if len(env.world_names) == 1 else f"{len(env.world_names)} worlds"
+    with tqdm(total=max_steps, desc=f"evaluate {name}", unit="step", disable=not progress) as bar:
+        for _ in range(max_steps):
+            bar.update()
+            depth = td["depth"] if depth_noise is None else depth_noise.corrupt(td["depth"], noise)
+            td["action"] = last_action = greedy_actions(policy, depth, last_action, history)
+            out = env.step(td)["next"]
+            score += torch.where(running, out["reward"][:, 0], 0.0)
+            steps += running.long()
+            paths.append(torch.where(running[:, None], out["info", "pose"][:, :2], paths[-1].to(env.device)).cpu())
+            finished = running & out["done"][:, 0]
+            end = TensorDict({k: torch.where(finished.reshape(-1, *[1] * (v.dim() - 1)), v, end[k])
+                              for k, v in out["info"].items()}, [episodes])
+            running &= ~out["done"][:, 0]
+            if not bool(running.any()):
+                break
+            td = out
     end = TensorDict({k: torch.where(running.reshape(-1, *[1] * (v.dim() - 1)), out["info", k], v)
                       for k, v in end.items()}, [episodes])  # still driving at max_steps: survived
     path = torch.stack(paths, 1)  # (episodes, steps + 1, 2)
@@ -86,10 +92,10 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     for i in range(episodes):
         world_index = int(end["world"][i])
         cause = CAUSES[int(end["cause"][i])] or "time_limit"
-        progress = float(end["progress"][i])
+        route_progress = float(end["progress"][i])
         length = float(env.packed.route_length[world_index])
         results.append(Episode(float(score[i]), int(steps[i]), cause, float(end["distance"][i]), int(end["laps"][i]),
-                               route_fraction=progress / length, progress=progress,
+                               route_fraction=route_progress / length, progress=route_progress,
                                loop=bool(env.packed.loop[world_index]),
                                trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()]))
     return results

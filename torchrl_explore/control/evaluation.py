@@ -226,7 +226,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
     of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
     missing pixels of perception training on every frame the policy sees), or None.
-    ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model)``: another
+    ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model, progress=progress)``: another
     simulator's episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the
     pybullet env's.
     """
@@ -240,7 +240,8 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     perception, actor, meta = load_policy(policy_path)
     policy = GreedyPolicy(perception, actor)
     if run_episodes is not None:
-        results = run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=DEPTH_NOISE.get(depth_noise))
+        results = run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=DEPTH_NOISE.get(depth_noise),
+                               progress=progress)
         name = world if isinstance(world, str) and world == RANDOM_WORLDS else load_world(world).name
     else:
         env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
