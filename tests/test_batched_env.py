@@ -178,10 +178,11 @@ def test_the_random_pool_is_the_seeds_own_and_never_a_generate_seeds_world():
     assert [w.to_dict()["walls"] for w in made.worlds] == pool(1)  # the run's seed and pool size
 
 
-def _replay_pybullet_poses(world, steps: int, seed: int, **rules):
-    """The pybullet env driven by the expert, and the batched env fed the same poses each step."""
+def _replay_pybullet_poses(world, steps: int, seed: int, options=None, **rules):
+    """The pybullet env driven by the expert (reset with ``options``), and the batched env fed
+    the same poses each step."""
     ref = CorridorEnv(world, **rules)
-    _, info = ref.reset(seed=seed)
+    _, info = ref.reset(seed=seed, options=options)
     expert = Expert(ref.world)
     ours = BatchedCorridorEnv(world, num_envs=1, **rules)
     ours.reset(TensorDict({"start_pose": torch.tensor([info["pose"]], dtype=torch.float32)}, [1]))
@@ -234,6 +235,22 @@ def test_an_open_route_driven_to_its_end_ends_there_without_the_crash_reward(rew
     *_, (crash_reward, _, _, crash_info, crash_out) = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward)
     assert crash_info["cause"] == "min_depth" and crash_reward == crash_out["reward"].item() == -50
     assert crash_info["progress"] > info["progress"]
+
+
+def test_an_open_route_started_part_way_along_reaches_its_end():
+    """From a route start half-way along, the end is where the robot stands past 90% of the route,
+    not after 90% of the route's length more: both backends end there, and the episode counts as
+    having reached the end."""
+    from torchrl_explore.control.evaluation import route_fraction
+
+    half = {"route_fraction": 0.5, "yaw_offset": 0.0}
+    *_, (_, terminated, _, info, out) = _replay_pybullet_poses("straight_corridor", 100, seed=0, options=half,
+                                                               end_at_route_end=True)
+    assert terminated and info["cause"] == "reached_end" and CAUSES[out["info", "cause"].item()] == "reached_end"
+    length = Route.of(load_world("straight_corridor")).length
+    assert info["progress"] < 0.5 * length  # driven: what was left, not 90% of the route
+    assert route_fraction(False, info["progress"], info["route_s"], length) >= REACHED_END
+    assert route_fraction(True, info["progress"], info["route_s"], length) < REACHED_END  # a loop counts laps
 
 
 def _ends(world, pose, actions) -> tuple[tuple, tuple]:

@@ -280,7 +280,7 @@ class BatchedCorridorEnv(EnvBase):
         if not self.config.end_at_route_end:
             return torch.zeros_like(st["progress"], dtype=torch.bool)
         world = st["world"]
-        return ~self.packed.loop[world] & (st["progress"] >= REACHED_END * self.packed.route_length[world])
+        return ~self.packed.loop[world] & (st["route_s"] >= REACHED_END * self.packed.route_length[world])
 
     def _note_outcomes(self, world: torch.Tensor, crashed: torch.Tensor, done: torch.Tensor) -> None:
         """Record, per world, whether the episode that ended there crashed (any crash among

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..commands import REST
-from ..control.evaluation import Episode, GreedyPolicy
+from ..control.evaluation import Episode, GreedyPolicy, route_fraction
 from ..control.memory import FeatureHistory
 from ..control.network import actor_input
 from ..perception.depth_noise import KinectNoise
@@ -92,10 +92,10 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     for i in range(episodes):
         world_index = int(end["world"][i])
         cause = CAUSES[int(end["cause"][i])] or "time_limit"
-        route_progress = float(end["progress"][i])
-        length = float(env.packed.route_length[world_index])
+        length, loop = float(env.packed.route_length[world_index]), bool(env.packed.loop[world_index])
+        driven = float(end["progress"][i])
         results.append(Episode(float(score[i]), int(steps[i]), cause, float(end["distance"][i]), int(end["laps"][i]),
-                               route_fraction=route_progress / length, progress=route_progress,
-                               loop=bool(env.packed.loop[world_index]),
+                               route_fraction=route_fraction(loop, driven, float(end["route_s"][i]), length),
+                               progress=driven, loop=loop,
                                trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()]))
     return results

@@ -96,7 +96,8 @@ class Episode:
     distance: float
     laps: int
     route_fraction: float = 0.0
-    """Progress along the route over its length: >= 1 a full lap (loops), or the end reached."""
+    """:func:`route_fraction`: >= 1 a full lap (loops); an open route's end reached at
+    :data:`REACHED_END`."""
     progress: float = 0.0
     """Route progress, metres (signed: negative is against the route's direction)."""
     loop: bool = True
@@ -115,6 +116,13 @@ class Episode:
     def from_summary(cls, d: dict) -> "Episode":
         """An episode back from its :meth:`summary` (the derived ``outcome`` is dropped)."""
         return cls(**{k: v for k, v in d.items() if k != "outcome"})
+
+
+def route_fraction(loop: bool, progress: float, route_s: float, length: float) -> float:
+    """How much of its route an episode covered, over the route's length: a loop's progress
+    (laps, from wherever it started); an open route's last arc-length position ``route_s``, so
+    that an episode started part-way along (``--start route``) that drives to the end reaches it."""
+    return (progress if loop else route_s) / length
 
 
 def outcome(episode: Episode) -> str:
@@ -170,7 +178,9 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
             break
     cause = info["cause"] or "time_limit"  # cut off by max_steps: it survived
     return Episode(score, step, cause, float(info["distance"]), int(info["laps"]),
-                   route_fraction=float(info["progress"]) / env.route.length, progress=float(info["progress"]),
+                   route_fraction=route_fraction(env.world.loop, float(info["progress"]), float(info["route_s"]),
+                                                 env.route.length),
+                   progress=float(info["progress"]),
                    loop=env.world.loop, trajectory=trajectory)
 
 

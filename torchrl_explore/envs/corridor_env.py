@@ -59,8 +59,9 @@ class EnvConfig:
     start_clearance: float = 0.45
     """Random starts closer than this to a wall or obstacle are drawn again, metres."""
     end_at_route_end: bool = False
-    """On an open route (a world whose route is not a loop), end the episode once its route
-    progress reaches :data:`REACHED_END` of the route's length: terminated, cause
+    """On an open route (a world whose route is not a loop), end the episode once the robot
+    stands past :data:`REACHED_END` of the route's length (its arc-length position ``route_s``, so
+    that a route start part-way along has only the rest to drive): terminated, cause
     ``"reached_end"``, the step's own reward and no ``crash_reward``. Off, a dead end's episode
     ends at its end wall by the min-depth rule (-50) like any crash, so nothing in the rewards
     tells driving to the end from turning into the side wall short of it. Off by default (the
@@ -141,7 +142,7 @@ class CorridorEnv(gym.Env):
     robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
     in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
     by default). With ``end_at_route_end``, an open route's episode also ends, without the -50,
-    once 90% of the route is driven (``"reached_end"``).
+    once the robot is past 90% of the route (``"reached_end"``).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
@@ -380,7 +381,7 @@ class CorridorEnv(gym.Env):
 
     def _reached_end(self) -> bool:
         return (self.config.end_at_route_end and not self.world.loop
-                and self._episode.progress >= REACHED_END * self.route.length)
+                and self._episode.route_s >= REACHED_END * self.route.length)
 
     def _draw_start(self) -> tuple[float, float, float]:
         c, rng, world = self.config, self.np_random, self.world
