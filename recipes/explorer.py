@@ -44,7 +44,7 @@ def main(argv=None, on_iteration=None):
     # builds its own envs from the factory.
     make_env = TrainEnv(run.env_world, run.perception, config.env, run.device, config.finetune_perception,
                         scale.backend, scale.envs, run.seed, scale.random_pool, scale.hard_worlds,
-                        expert=config.expert_margin > 0, last_action=config.last_action,
+                        expert=config.expert_labels(), last_action=config.last_action,
                         history=config.history)
     env = make_env() if scale.in_process else None
     if env is not None:

@@ -434,3 +434,60 @@ def test_expert_labels_are_the_numpy_experts():
     gaps = _in_gap(env.packed, world, s, ExpertConfig())
     assert gaps.tolist() == [numpy_experts[w]._in_gap(p.double().numpy()) for p, w in zip(pose, world.tolist())]
     assert 0 < int(gaps.sum()) < len(gaps) and len(set(want)) == 3  # both dead bands, all three commands
+
+
+def test_wide_corner_labels_are_the_numpy_experts():
+    """``ExpertConfig(wide_corners=...)``: the batched labels follow the numpy expert's outer-side
+    rule too, and it changes the command before bends (the robots stand where the rule acts)."""
+    from torchrl_explore.batched.expert import expert_actions
+    from torchrl_explore.teleop import ExpertConfig
+
+    wide = ExpertConfig(wide_corners=1.0)
+    env = BatchedCorridorEnv(["circular_corridor", "random", "random"], num_envs=256, start="route",
+                             jitter_yaw=0.6, random_pool=24, expert=wide, seed=1)
+    td = env.rand_step(env.reset())["next"]
+    pose, world, s = td["info", "pose"], td["info", "world"], td["info", "route_s"]
+    numpy_wide = [Expert(w, wide) for w in env.worlds]
+    assert td["info", "expert"].tolist() == [numpy_wide[w].act(p.double().numpy()) for p, w in zip(pose, world.tolist())]
+    centre = expert_actions(env.packed, world, pose, s)
+    changed = int((centre != td["info", "expert"]).sum())
+    assert 5 < changed < len(pose) // 4  # some robots are before a bend; most are not
+
+
+def test_wide_corner_expert_drives_bends_on_their_outer_side():
+    """Driven by its own labels, the wide-corner expert stands further out before a bend than the
+    centre line's, and crashes no more."""
+    from torchrl_explore.batched import progress
+    from torchrl_explore.teleop import ExpertConfig
+
+    def drive(rule):
+        env = BatchedCorridorEnv("random", num_envs=32, start="route", jitter_yaw=0.3, random_pool=16, seed=2,
+                                 expert=rule)
+        td, outside, crashes = env.reset(), [], 0
+        for _ in range(150):
+            i, s, p = td["info", "world"], td["info", "route_s"], td["info", "pose"]
+            here, ahead = progress.point_at(env.packed, i, s), progress.point_at(env.packed, i, s + 0.8)
+            turn = torch.remainder(ahead[:, 2] - here[:, 2] + math.pi, 2 * math.pi) - math.pi
+            left = torch.cos(here[:, 2]) * (p[:, 1] - here[:, 1]) - torch.sin(here[:, 2]) * (p[:, 0] - here[:, 0])
+            bend = turn.abs() > 0.8
+            outside += (-torch.sign(turn[bend]) * left[bend]).tolist()  # + = towards the bend's outer side
+            td["action"] = td["info", "expert"]
+            out, td = env.step_and_maybe_reset(td)
+            crashes += sum(CAUSES[c] in ("min_depth", "wall_contact", "obstacle_contact")
+                           for c in out["next", "info", "cause"][out["next", "done"].reshape(-1)].tolist())
+        return sum(outside) / len(outside), crashes
+
+    centre_side, centre_crashes = drive(ExpertConfig())
+    wide_side, wide_crashes = drive(ExpertConfig(wide_corners=1.0))
+    assert wide_side > centre_side + 0.1
+    assert wide_crashes <= centre_crashes + 1
+
+
+def test_expert_config_refuses_a_wide_corner_share_outside_0_1():
+    from torchrl_explore.control import preset
+    from torchrl_explore.teleop import ExpertConfig
+
+    with pytest.raises(ValueError, match="wide_corners is a share"):
+        ExpertConfig(wide_corners=1.5)
+    with pytest.raises(ValueError, match="needs expert_margin > 0"):
+        preset("explorer", expert_margin=0.0, expert_wide_corners=0.5)

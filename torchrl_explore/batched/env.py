@@ -13,6 +13,7 @@ from torchrl.envs import EnvBase
 from ..commands import REST
 from ..envs.corridor_env import REACHED_END, EnvConfig
 from ..sim import CameraConfig, RobotConfig, SimConfig
+from ..teleop.expert import ExpertConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
 from ..worlds.generate import training_pool
 from . import motion, progress
@@ -86,7 +87,8 @@ class BatchedCorridorEnv(EnvBase):
     ``response`` gives a command-response table measured for them
     (:func:`~torchrl_explore.batched.calibrate.measure_command_response`). ``expert=True`` adds
     the privileged expert teleoperator's command for each robot's pose to the info
-    (:func:`~torchrl_explore.batched.expert.expert_actions`): labels for the trainer's
+    (:func:`~torchrl_explore.batched.expert.expert_actions`; an
+    :class:`~torchrl_explore.teleop.ExpertConfig` instead of ``True`` sets its rule): labels for the trainer's
     expert-margin loss, which the pybullet env does not give.
 
     ``hard_worlds`` (0 to 1) is the share of pool episodes that start in a pool world whose last
@@ -115,7 +117,7 @@ class BatchedCorridorEnv(EnvBase):
         random_pool: int = 64,
         seed: int = 0,
         response=None,
-        expert: bool = False,
+        expert: bool | ExpertConfig = False,
         hard_worlds: float = 0.0,
         **overrides,
     ):
@@ -148,7 +150,7 @@ class BatchedCorridorEnv(EnvBase):
         self._response = torch.as_tensor(motion.COMMAND_RESPONSE if response is None else response,
                                          dtype=torch.float32, device=device)
         self.raycaster = DepthRaycaster(camera, device)
-        self.expert = expert
+        self.expert = ExpertConfig() if expert is True else expert or None  # the label rule, or None: no labels
         self.hard_worlds = float(hard_worlds)
         # per world: its last episode crashed, or none has run there yet (what hard_worlds draws;
         # kept only with hard_worlds > 0, off the step's path otherwise)
@@ -307,7 +309,7 @@ class BatchedCorridorEnv(EnvBase):
         keys = ("pose", "min_depth", "cause", "distance", "progress", "route_s", "world")
         info = {"laps": laps, **{k: st[k].clone() for k in keys}}
         if self.expert:
-            info["expert"] = expert_actions(self.packed, st["world"], st["pose"], st["route_s"])
+            info["expert"] = expert_actions(self.packed, st["world"], st["pose"], st["route_s"], self.expert)
         return TensorDict(info, batch_size=self.batch_size, device=self.device)
 
     def _render(self, pose: torch.Tensor, world: torch.Tensor) -> torch.Tensor:

@@ -5,8 +5,9 @@ Its command for every robot's pose is a label the batched env can hand out with 
 towards it on the states the learner itself visits (DAgger's data, DQfD's loss). The rule is the
 numpy expert's: pure pursuit of the route point ``lookahead`` ahead, a dead band of ``dead_band``
 radians, ``tight_dead_band`` where the route within the lookahead passes closer than
-``tight_clearance`` to a wall or obstacle (tested, as there, at route points every 0.1 m; tests
-compare the two).
+``tight_clearance`` to a wall or obstacle (tested, as there, at route points every 0.1 m), and
+with ``wide_corners`` the pursuit point moved to the outer side of a bend ahead (tests compare
+the two).
 """
 
 from __future__ import annotations
@@ -32,10 +33,27 @@ def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor
     as ``route_s``). ``config.label_noise`` is not applied: these are labels, not a driver's slips.
     """
     target = progress.point_at(packed, index, s + config.lookahead)
-    err = torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2]
-    err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
+    if config.wide_corners:
+        target = _outer_side(packed, index, s, target, config)
+    err = _wrap(torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2])
     band = torch.where(_in_gap(packed, index, s, config), config.tight_dead_band, config.dead_band)
     return torch.where(err > band, LEFT, torch.where(err < -band, RIGHT, FORWARD))
+
+
+def _outer_side(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, target: torch.Tensor,
+                config: ExpertConfig) -> torch.Tensor:
+    """The pursuit points ``target`` (N, 3) moved towards the outside of the route's bend within
+    ``corner_view`` of arc length ``s``: the numpy expert's ``wide_corners`` rule."""
+    turn = _wrap(progress.point_at(packed, index, s + config.corner_view)[:, 2] - progress.point_at(packed, index, s)[:, 2])
+    room = (motion.clearance(packed, index, target[:, :2]) - config.tight_clearance).clamp(min=0)
+    shift = -torch.copysign(config.wide_corners * (turn.abs() / (math.pi / 2)).clamp(max=1) * room, turn)
+    heading = target[:, 2]
+    return torch.stack([target[:, 0] - shift * torch.sin(heading), target[:, 1] + shift * torch.cos(heading), heading], -1)
+
+
+def _wrap(angle: torch.Tensor) -> torch.Tensor:
+    """``angle`` in [-pi, pi)."""
+    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 def _in_gap(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, config: ExpertConfig) -> torch.Tensor:

@@ -12,6 +12,7 @@ from typing import Any
 
 from ..envs import EnvConfig
 from ..perception.model import PerceptionConfig
+from ..teleop.expert import ExpertConfig
 from ..transforms import check_history_steps, check_pool_kernel
 
 
@@ -82,6 +83,10 @@ class DQNConfig:
     """Weight of DQfD's large-margin loss towards the privileged expert teleoperator's command
     (control/loss.py), added to the DQN loss; 0 = pure DQN. Needs the batched backend, whose env
     labels every frame with the expert's command for the robot's pose."""
+    expert_wide_corners: float = 0.0
+    """The labelling expert takes bends on their outer side (:class:`~torchrl_explore.teleop.ExpertConfig`'s
+    ``wide_corners``, 0 to 1); 0 = the centre line's pursuit, which turns in before a corner on
+    what only the route knows."""
     last_action: bool = False
     """Give the control network the command it took last (TorchRL's ``LastAction`` transform on
     the env; at an episode's start :data:`~torchrl_explore.commands.REST`) beside the CNN's
@@ -141,7 +146,19 @@ class DQNConfig:
         object.__setattr__(self, "state_pool", kernel)
         if self.expert_margin < 0:
             raise ValueError(f"DQNConfig.expert_margin must be >= 0, got {self.expert_margin}")
+        if self.expert_wide_corners and not self.expert_margin:
+            raise ValueError("DQNConfig.expert_wide_corners sets the rule of the expert-margin loss's labels: it "
+                             "needs expert_margin > 0")
+        try:
+            ExpertConfig(wide_corners=self.expert_wide_corners)
+        except ValueError as e:
+            raise ValueError(f"DQNConfig.expert_wide_corners: {e}") from None
         _check_env_options(self.env)
+
+    def expert_labels(self) -> ExpertConfig | None:
+        """The rule of the expert whose commands label the batched env's frames, or ``None``
+        without the expert-margin loss (no labels)."""
+        return ExpertConfig(wide_corners=self.expert_wide_corners) if self.expert_margin else None
 
     def replace(self, **overrides: Any) -> "DQNConfig":
         """A copy with ``overrides``; an unknown field is an error naming it."""

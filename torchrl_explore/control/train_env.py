@@ -19,6 +19,7 @@ from ..commands import REST
 from ..envs import CorridorEnv, make_gym_env
 from ..perception.checkpoint import load_checkpoint, shipped_checkpoint
 from ..perception.model import PerceptionNet
+from ..teleop.expert import ExpertConfig
 from ..transforms import DepthPreprocess, make_history_transform, make_perception_transform
 from .network import HISTORY, LAST_ACTION
 
@@ -42,8 +43,9 @@ class TrainEnv:
         random_pool: random worlds in that pool.
         hard_worlds: share of the pool's episodes started in a world whose last episode crashed
             (:class:`~torchrl_explore.batched.BatchedCorridorEnv`'s ``hard_worlds``).
-        expert: the batched backend labels every frame with the expert's command (for the
-            config's ``expert_margin`` loss).
+        expert: the batched backend labels every frame with the command of an expert of this
+            rule (the config's :meth:`~.config.DQNConfig.expert_labels`, for its ``expert_margin``
+            loss); ``None``: no labels.
         last_action: the transform also writes the command taken last (TorchRL's
             ``LastAction``; :data:`~torchrl_explore.commands.REST` after a reset) for the
             config's ``last_action`` network. It needs the env's step, so it runs where the env
@@ -63,7 +65,7 @@ class TrainEnv:
     seed: int = 0
     random_pool: int = 64
     hard_worlds: float = 0.0
-    expert: bool = False
+    expert: ExpertConfig | None = None
     last_action: bool = False
     history: tuple[int, ...] = ()
 
