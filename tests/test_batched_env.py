@@ -371,7 +371,7 @@ def test_perception_maps_each_frame_once_on_partial_resets():
 def test_greedy_episodes_on_the_batched_backend(capsys):
     """``evaluate``'s episodes, all at once: a shipped policy drives, each episode is scored alone;
     a progress bar over the steps on request, none by default."""
-    from torchrl_explore.batched.evaluation import greedy_actions, run_batched_episodes
+    from torchrl_explore.batched.evaluation import greedy_outputs, run_batched_episodes
     from torchrl_explore.control.evaluation import GreedyPolicy
     from torchrl_explore.control.run_folder import load_policy
     from torchrl_explore.control.shipped import policy_path
@@ -379,7 +379,7 @@ def test_greedy_episodes_on_the_batched_backend(capsys):
     perception, actor, _ = load_policy(policy_path("circular_corridor"))
     policy = GreedyPolicy(perception, actor)
     frames = BatchedCorridorEnv("circular_corridor", num_envs=4, start="route").reset()["depth"]
-    assert greedy_actions(policy, frames).tolist() == [policy(f.numpy()) for f in frames]  # one by one alike
+    assert greedy_outputs(policy, frames)["action"].tolist() == [policy(f.numpy()) for f in frames]  # one by one alike
     capsys.readouterr()
     episodes = run_batched_episodes(policy, "circular_corridor", episodes=3, max_steps=60, seed=1, progress=True)
     assert "evaluate circular_corridor" in capsys.readouterr().err

@@ -59,13 +59,13 @@ def test_batched_evaluation_sees_noisy_frames_deterministically(monkeypatch):
     from torchrl_explore.control.shipped import policy_path
 
     perception, actor, _ = load_policy(policy_path("circular_corridor"))
-    policy, real, seen = GreedyPolicy(perception, actor), batched.greedy_actions, []
+    policy, real, seen = GreedyPolicy(perception, actor), batched.greedy_outputs, []
 
     def spy(policy, depth, *args):
         seen.append(depth.clone())
         return real(policy, depth, *args)
 
-    monkeypatch.setattr(batched, "greedy_actions", spy)
+    monkeypatch.setattr(batched, "greedy_outputs", spy)
     runs = {}
     for name, noise in (("exact", None), ("kinect", "kinect"), ("again", "kinect")):
         seen.clear()

@@ -192,3 +192,33 @@ def test_a_policys_subnormal_control_weights_load_as_zero(tmp_path):
     loaded = run_folder.load_policy(path)[1].module[0].module
     assert torch.all(loaded.mlp[0].weight[0, :5] == 0)
     assert torch.equal(loaded.mlp[0].weight[1:], net.mlp[0].weight[1:])
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "batched"])
+def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(tmp_path, backend):
+    import csv
+
+    from torchrl_explore.control.evaluation import TRACE_COLUMNS
+    from torchrl_explore.teleop import Expert
+    from torchrl_explore.worlds import load_world
+
+    report_path = tmp_path / "eval.json"
+    assert cli_main(["evaluate", "--policy", "explorer", "--world", "circular_corridor", "--episodes", "2",
+                     "--max-steps", "12", "--backend", backend, "--trace", str(tmp_path / "trace"),
+                     "--json", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    with open(report["trace"], newline="") as f:
+        rows = list(csv.reader(f))
+    assert Path(report["trace"]) == tmp_path / "trace" / "explorer-circular_corridor.csv"
+    assert rows[0] == ["episode", *TRACE_COLUMNS] and "traces" not in report
+    expert = Expert(load_world("circular_corridor"))
+    for episode, summary in enumerate(report["episodes"]):
+        mine = [dict(zip(rows[0], map(float, r))) for r in rows[1:] if int(r[0]) == episode]
+        assert [int(r["step"]) for r in mine] == list(range(summary["steps"]))  # one row per step, in order
+        for r in mine:
+            q = [r["q_left"], r["q_forward"], r["q_right"]]
+            assert int(r["command"]) == q.index(max(q))  # the greedy command of the Q-values written beside it
+            pose = (r["x"], r["y"], r["yaw"])  # rounded to 4 decimals: the command may flip at the dead band's edge
+            assert int(r["expert"]) == expert.act(pose) or abs(abs(expert.heading_error(pose)) - 0.2) < 1e-3
+    moved = [(float(a[2]), float(a[3])) != (float(b[2]), float(b[3])) for a, b in zip(rows[1:], rows[2:])]
+    assert sum(moved) >= len(moved) - 1  # each row is the pose of its own step

@@ -81,7 +81,7 @@ def _evaluate(args) -> None:
     torch.set_num_threads(args.threads)
     reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start,
                             plot_dir=args.plot, depth_noise=None if args.depth_noise == "none" else args.depth_noise,
-                            backend=args.backend)
+                            backend=args.backend, trace_dir=args.trace)
     for report in reports:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
@@ -91,6 +91,8 @@ def _evaluate(args) -> None:
         goals = sum(ep["outcome"] == "goal" for ep in report["episodes"])
         print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
               f"{goals}/{len(report['episodes'])} met the goal")
+        if "trace" in report:
+            print(f"  wrote {report['trace']}")
     table = markdown_table(summarise(reports))
     print(table)
     if args.json:
@@ -246,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", help="write the per-episode report(s) here")
     ev.add_argument("--markdown", help="write the results table here")
     ev.add_argument("--plot", metavar="DIR", help="draw each policy's episodes over each world's map into DIR")
+    ev.add_argument("--trace", metavar="DIR",
+                    help="write every step of each policy's episodes in each world into DIR/<policy>-<world>.csv: "
+                         "pose, nearest depth, command, the three Q-values and the expert teleoperator's command "
+                         "there (where an episode left the expert's line, and whether its Q-values saw the end coming)")
     ev.add_argument("--threads", type=int, default=1,
                     help="torch threads (default 1: one frame at a time gains nothing from more, and "
                          "spinning threads cost a lot where other jobs share the CPU)")

@@ -23,21 +23,22 @@ from .env import CAUSES, BatchedCorridorEnv
 
 
 @torch.no_grad()
-def greedy_actions(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None,
-                   history: FeatureHistory | None = None) -> torch.Tensor:
-    """The greedy command (N,) of each frame (N, H, W), through the policy's perception and actor
-    (which may read each robot's ``last_action`` (N,) too, ``None``: every robot at rest; and
-    earlier frames, kept in ``history`` (:meth:`GreedyPolicy.new_history`), which this frame
-    joins; ``None``: none before this one)."""
+def greedy_outputs(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None,
+                   history: FeatureHistory | None = None) -> TensorDict:
+    """The actor's output for each frame (N, H, W): the greedy ``action`` (N,) and the
+    ``action_value`` (N, 3), through the policy's perception and actor (which may read each
+    robot's ``last_action`` (N,) too, ``None``: every robot at rest; and earlier frames, kept in
+    ``history`` (:meth:`GreedyPolicy.new_history`), which this frame joins; ``None``: none
+    before this one)."""
     td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
     x = td[policy.key]
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return policy.actor(actor_input(policy.actor, x, last_action, history(x) if history is not None else None))["action"]
+        return policy.actor(actor_input(policy.actor, x, last_action, history(x) if history is not None else None))
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
                          start: str = "jitter", device: str = "cpu", depth_noise: KinectNoise | None = None,
-                         progress: bool = False, **overrides) -> list[Episode]:
+                         progress: bool = False, trace: bool = False, **overrides) -> list[Episode]:
     """``episodes`` greedy episodes of up to ``max_steps`` steps, run side by side.
 
     Args:
@@ -53,12 +54,15 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
             frames, as the pybullet evaluation's do.
         progress: show a tqdm bar over the steps (the episodes run side by side: a bar over
             episodes would stand at zero until the last one ended).
+        trace: each episode keeps a row of
+            :data:`~torchrl_explore.control.evaluation.TRACE_COLUMNS` per step (the env labels
+            every frame with the expert's command for it).
         overrides: further :class:`~torchrl_explore.envs.EnvConfig` fields.
     """
     if episodes < 1 or max_steps < 1:
         raise ValueError(f"need at least 1 episode of at least 1 step, got episodes={episodes}, max_steps={max_steps}")
     env = BatchedCorridorEnv(world, num_envs=episodes, device=device, seed=seed, start=start,
-                             max_episode_steps=max_steps, **overrides)
+                             max_episode_steps=max_steps, expert=trace, **overrides)
     td = env.reset()
     running = torch.ones(episodes, dtype=torch.bool, device=env.device)
     score = torch.zeros(episodes, device=env.device)
@@ -67,13 +71,20 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     paths = [td["info", "pose"][:, :2].cpu()]
     last_action = torch.full((episodes,), REST, device=env.device)
     history = policy.new_history()
+    rows = []  # with trace: (episodes, len(TRACE_COLUMNS)) a step
     noise = torch.Generator(device=env.device).manual_seed(seed) if depth_noise is not None else None
     name = env.world_names[0] if len(env.world_names) == 1 else f"{len(env.world_names)} worlds"
     with tqdm(total=max_steps, desc=f"evaluate {name}", unit="step", disable=not progress) as bar:
         for _ in range(max_steps):
             bar.update()
             depth = td["depth"] if depth_noise is None else depth_noise.corrupt(td["depth"], noise)
-            td["action"] = last_action = greedy_actions(policy, depth, last_action, history)
+            chosen = greedy_outputs(policy, depth, last_action, history)
+            td["action"] = last_action = chosen["action"]
+            if trace:
+                info = td["info"]
+                rows.append(torch.cat([torch.full((episodes, 1), len(rows), device=env.device), info["pose"],
+                                       info["min_depth"][:, None], last_action[:, None], chosen["action_value"],
+                                       info["expert"][:, None]], -1).cpu().double())
             out = env.step(td)["next"]
             score += torch.where(running, out["reward"][:, 0], 0.0)
             steps += running.long()
@@ -88,6 +99,7 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     end = TensorDict({k: torch.where(running.reshape(-1, *[1] * (v.dim() - 1)), out["info", k], v)
                       for k, v in end.items()}, [episodes])  # still driving at max_steps: survived
     path = torch.stack(paths, 1)  # (episodes, steps + 1, 2)
+    table = torch.stack(rows, 1) if trace else None  # (episodes, steps, columns)
     results = []
     for i in range(episodes):
         world_index = int(end["world"][i])
@@ -97,5 +109,12 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
         results.append(Episode(float(score[i]), int(steps[i]), cause, float(end["distance"][i]), int(end["laps"][i]),
                                route_fraction=route_fraction(loop, driven, float(end["route_s"][i]), length),
                                progress=driven, loop=loop,
-                               trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()]))
+                               trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()],
+                               trace=[] if table is None else [_trace_row(r) for r in table[i, : int(steps[i])].tolist()]))
     return results
+
+
+def _trace_row(row: list[float]) -> tuple:
+    """A trace row of the pybullet evaluation's types: step, command and expert as integers."""
+    step, x, y, yaw, min_depth, command, *q, expert = row
+    return (int(step), x, y, yaw, min_depth, int(command), *q, int(expert))

@@ -17,6 +17,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..commands import REST
 from ..envs import REACHED_END, CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
+from ..teleop.expert import Expert
 from ..worlds import RANDOM_WORLDS, load_world
 from .memory import FeatureHistory
 from .network import actor_input, control_net
@@ -82,6 +83,12 @@ least this share of the distance it drove; below it, the robot was circling (a p
 turns left survives 1,000 steps on a 0.42 m circle in a 2.4 m corridor with a progress near 0)."""
 GOAL = "goal"
 """The :func:`outcome` of an episode that met its world's goal."""
+TRACE_COLUMNS = ("step", "x", "y", "yaw", "min_depth", "command", "q_left", "q_forward", "q_right", "expert")
+"""One row of an episode's trace per step: the pose and nearest depth reading the command was
+chosen at, the command, the three Q-values, and what the privileged expert teleoperator
+(:class:`~torchrl_explore.teleop.Expert`, following the route) would have commanded there.
+Where an episode crashes, the rows before it show whether the policy saw it coming (its
+Q-values fall) and where it left the expert's line."""
 CIRCLING = "circling"
 """The :func:`outcome` of an episode that ran to the time limit with too little route progress."""
 
@@ -104,11 +111,14 @@ class Episode:
     """Whether the episode's world is a loop (its goal: survive and progress) or an open route
     (its goal: reach the end)."""
     trajectory: list = field(default_factory=list, repr=False)
+    trace: list = field(default_factory=list, repr=False)
+    """Rows of :data:`TRACE_COLUMNS`, one per step (only when asked for: ``trace=True``)."""
 
     def summary(self) -> dict:
-        """The JSON form used by ``evaluate --json`` (no trajectory), with the :func:`outcome`."""
+        """The JSON form used by ``evaluate --json`` (no trajectory or trace), with the :func:`outcome`."""
         d = asdict(self)
         d.pop("trajectory")
+        d.pop("trace")
         d["outcome"] = outcome(self)
         return d
 
@@ -158,20 +168,32 @@ def rank_episodes(episodes: list[Episode]) -> tuple[int, float]:
 
 
 def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None,
-                depth_noise: KinectNoise | None = None) -> Episode:
+                depth_noise: KinectNoise | None = None, trace: bool = False) -> Episode:
     """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass.
 
     A policy with a memory of its commands (:class:`GreedyPolicy`) starts the episode at rest.
     With ``depth_noise``, the policy sees every frame corrupted by that sensor model (seeded
-    ``seed``, so an episode repeats exactly); the env's own rules read the exact frame.
+    ``seed``, so an episode repeats exactly); the env's own rules read the exact frame. With
+    ``trace`` (a :class:`GreedyPolicy` only: it gives the Q-values) the episode keeps a row of
+    :data:`TRACE_COLUMNS` per step.
     """
+    if trace and not isinstance(policy, GreedyPolicy):
+        raise TypeError("a trace needs a GreedyPolicy (its Q-values), got " + type(policy).__name__)
     obs, info = env.reset(seed=seed)
     if isinstance(policy, GreedyPolicy):
         policy.rest()
     see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
-    score, trajectory = 0.0, [_xy(info)]
+    expert = Expert(env.world) if trace else None
+    score, trajectory, rows = 0.0, [_xy(info)], []
     for step in range(1, max_steps + 1):
-        obs, reward, terminated, truncated, info = env.step(policy(see(obs["depth"])))
+        if trace:
+            out = policy.act(see(obs["depth"]))
+            action = int(out["action"])
+            rows.append((step - 1, *map(float, info["pose"]), float(info["min_depth"]), action,
+                         *out["action_value"].tolist(), expert.act(info["pose"])))
+        else:
+            action = policy(see(obs["depth"]))
+        obs, reward, terminated, truncated, info = env.step(action)
         score += float(reward)
         trajectory.append(_xy(info))
         if terminated or truncated:
@@ -181,7 +203,7 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
                    route_fraction=route_fraction(env.world.loop, float(info["progress"]), float(info["route_s"]),
                                                  env.route.length),
                    progress=float(info["progress"]),
-                   loop=env.world.loop, trajectory=trajectory)
+                   loop=env.world.loop, trajectory=trajectory, trace=rows)
 
 
 def _xy(info: dict) -> tuple[float, float]:
@@ -190,12 +212,13 @@ def _xy(info: dict) -> tuple[float, float]:
 
 
 def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int,
-                      progress: bool = False, depth_noise: KinectNoise | None = None) -> list[Episode]:
+                      progress: bool = False, depth_noise: KinectNoise | None = None,
+                      trace: bool = False) -> list[Episode]:
     """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts
-    (and the same ``depth_noise``, see :func:`run_episode`)."""
+    (and the same ``depth_noise``, see :func:`run_episode`; and ``trace``)."""
     from tqdm import tqdm
 
-    return [run_episode(env, policy, max_steps, seed=seed + i, depth_noise=depth_noise)
+    return [run_episode(env, policy, max_steps, seed=seed + i, depth_noise=depth_noise, trace=trace)
             for i in tqdm(range(episodes), desc=f"evaluate {env.world.name}", unit="episode", disable=not progress)]
 
 
@@ -228,16 +251,17 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
                     start: str = "jitter", progress: bool = True, trajectories: bool = False,
-                    depth_noise: str | None = None, run_episodes=None) -> dict:
+                    depth_noise: str | None = None, run_episodes=None, trace: bool = False) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
     ("jitter" by default, so that the episodes differ; "fixed" repeats one start). With
     ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
     of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
-    missing pixels of perception training on every frame the policy sees), or None.
-    ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model, progress=progress)``: another
-    simulator's episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the
+    missing pixels of perception training on every frame the policy sees), or None. With
+    ``trace`` the report also holds each episode's rows of :data:`TRACE_COLUMNS` (``traces``).
+    ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model, progress=progress,
+    trace=trace)``: another simulator's episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the
     pybullet env's.
     """
     if depth_noise is not None and depth_noise not in DEPTH_NOISE:
@@ -251,13 +275,13 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     policy = GreedyPolicy(perception, actor)
     if run_episodes is not None:
         results = run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=DEPTH_NOISE.get(depth_noise),
-                               progress=progress)
+                               progress=progress, trace=trace)
         name = world if isinstance(world, str) and world == RANDOM_WORLDS else load_world(world).name
     else:
         env = CorridorEnv(world, start=start, max_episode_steps=max_steps)
         try:
             results = run_test_episodes(env, policy, episodes, max_steps, seed, progress=progress,
-                                        depth_noise=DEPTH_NOISE.get(depth_noise))
+                                        depth_noise=DEPTH_NOISE.get(depth_noise), trace=trace)
         finally:
             env.close()
         name = env.world.name
@@ -276,4 +300,6 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     }
     if trajectories:
         report["trajectories"] = [r.trajectory for r in results]
+    if trace:
+        report["traces"] = [r.trace for r in results]
     return report

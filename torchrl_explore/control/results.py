@@ -9,6 +9,8 @@ table); with worlds given, on each of them (the generalisation matrix).
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 import os
 import re
@@ -16,9 +18,10 @@ from collections import Counter
 from pathlib import Path
 
 from ..batched.evaluation import run_batched_episodes
+from ..fileio import write_text
 from ..worlds import RANDOM_WORLDS
 from ..worlds.world import builtin_worlds, load_world
-from .evaluation import CIRCLING, GOAL, Episode, evaluate_policy, outcome
+from .evaluation import CIRCLING, GOAL, TRACE_COLUMNS, Episode, evaluate_policy, outcome
 from .run_folder import RunFolderError, read_policy_payload
 from .shipped import policy_path
 
@@ -44,7 +47,7 @@ def own_world(policy: str | os.PathLike) -> str:
 def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
                   seed: int = 0, start: str = "jitter", progress: bool = True,
                   plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None,
-                  backend: str = "pybullet") -> list[dict]:
+                  backend: str = "pybullet", trace_dir: str | os.PathLike | None = None) -> list[dict]:
     """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
 
     ``policies`` are policy files or names of shipped policies (:func:`~.shipped.policy_path`).
@@ -53,6 +56,8 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
     ``depth_noise`` ("kinect" or None) corrupts every frame the policies see. ``backend``:
     "pybullet" (the reference) or "batched" (all episodes of a policy and world at once on the
     batched backend; its starts are its own generator's, not the pybullet env's for the seed).
+    With ``trace_dir``, each (policy, world) also gets ``<policy>-<world>.csv``: a row of
+    :data:`~.evaluation.TRACE_COLUMNS` per step of every episode (its first column ``episode``).
     """
     if backend not in ("pybullet", "batched"):
         raise ValueError(f"backend must be pybullet or batched, got {backend!r}")
@@ -62,13 +67,15 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
             report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,
-                                     depth_noise=depth_noise, run_episodes=run_episodes)
+                                     depth_noise=depth_noise, run_episodes=run_episodes, trace=trace_dir is not None)
             report["backend"] = backend
             report["group"] = policy_group(policy)
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
                 report["world"] = RANDOM_WORLDS
             if draw:
                 _draw_episodes(report, load_world(world), Path(plot_dir) / f"{Path(policy).stem}-{report['world']}.png")
+            if trace_dir is not None:
+                _write_trace(report, Path(trace_dir) / f"{Path(policy).stem}-{report['world']}.csv")
             reports.append(report)
     return reports
 
@@ -81,6 +88,18 @@ def _draw_episodes(report: dict, world, path: Path) -> None:
                        title=f"{report['group']} on {world.name}: score {report['mean_score']:.0f}")
     save_figure(fig, path)
     report["picture"] = str(path)
+
+
+def _write_trace(report: dict, path: Path) -> None:
+    """The report's traces as one CSV (atomically); the report keeps the file's name instead."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(("episode", *TRACE_COLUMNS))
+    for episode, rows in enumerate(report.pop("traces")):
+        writer.writerows((episode, *(round(v, 4) if isinstance(v, float) else v for v in row)) for row in rows)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text(path, out.getvalue())
+    report["trace"] = str(path)
 
 
 def summarise(reports: list[dict]) -> list[dict]:
