@@ -16,6 +16,7 @@ import numpy as np
 
 from ..commands import REST, TURN_SIGN
 from ..sim import RobotConfig, SimConfig
+from ..worlds import wrap_angle
 
 #: An open floor: one wall far out of reach, so no contact ever shapes the motion.
 OPEN_FLOOR = {"name": "open_floor", "walls": [{"from": [80.0, 80.0], "to": [81.0, 80.0]}],
@@ -23,10 +24,10 @@ OPEN_FLOOR = {"name": "open_floor", "walls": [{"from": [80.0, 80.0], "to": [81.0
 
 
 def body_displacement(p0, p1) -> tuple[float, float, float]:
-    """(forward, left, turn) from pose ``p0`` to ``p1``, in ``p0``'s frame; turn wrapped to (-pi, pi]."""
+    """(forward, left, turn) from pose ``p0`` to ``p1``, in ``p0``'s frame; turn wrapped to [-pi, pi)."""
     dx, dy = p1[0] - p0[0], p1[1] - p0[1]
     c, s = math.cos(p0[2]), math.sin(p0[2])
-    turn = (p1[2] - p0[2] + math.pi) % (2 * math.pi) - math.pi
+    turn = wrap_angle(p1[2] - p0[2])
     return c * dx + s * dy, -s * dx + c * dy, turn
 
 

@@ -18,6 +18,7 @@ import torch
 
 from ..commands import FORWARD, LEFT, RIGHT
 from ..teleop.expert import ExpertConfig
+from ..worlds import wrap_angle
 from . import motion, progress
 from .pack import PackedWorlds
 
@@ -35,7 +36,7 @@ def expert_actions(packed: PackedWorlds, index: torch.Tensor, pose: torch.Tensor
     target = progress.point_at(packed, index, s + config.lookahead)
     if config.wide_corners:
         target = _outer_side(packed, index, s, target, config)
-    err = _wrap(torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2])
+    err = wrap_angle(torch.atan2(target[:, 1] - pose[:, 1], target[:, 0] - pose[:, 0]) - pose[:, 2])
     band = torch.where(_in_gap(packed, index, s, config), config.tight_dead_band, config.dead_band)
     return torch.where(err > band, LEFT, torch.where(err < -band, RIGHT, FORWARD))
 
@@ -44,16 +45,11 @@ def _outer_side(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, targ
                 config: ExpertConfig) -> torch.Tensor:
     """The pursuit points ``target`` (N, 3) moved towards the outside of the route's bend within
     ``corner_view`` of arc length ``s``: the numpy expert's ``wide_corners`` rule."""
-    turn = _wrap(progress.point_at(packed, index, s + config.corner_view)[:, 2] - progress.point_at(packed, index, s)[:, 2])
+    turn = wrap_angle(progress.point_at(packed, index, s + config.corner_view)[:, 2] - progress.point_at(packed, index, s)[:, 2])
     room = (motion.clearance(packed, index, target[:, :2]) - config.tight_clearance).clamp(min=0)
     shift = -torch.copysign(config.wide_corners * (turn.abs() / (math.pi / 2)).clamp(max=1) * room, turn)
     heading = target[:, 2]
     return torch.stack([target[:, 0] - shift * torch.sin(heading), target[:, 1] + shift * torch.cos(heading), heading], -1)
-
-
-def _wrap(angle: torch.Tensor) -> torch.Tensor:
-    """``angle`` in [-pi, pi)."""
-    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 def _in_gap(packed: PackedWorlds, index: torch.Tensor, s: torch.Tensor, config: ExpertConfig) -> torch.Tensor:

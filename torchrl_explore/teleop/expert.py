@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..commands import FORWARD, LEFT, RIGHT
-from ..worlds import Route, World, clearance
+from ..worlds import Route, World, clearance, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -85,11 +85,11 @@ class Expert:
         s = self.route.project((x, y)).s
         tx, ty, heading = self.route.point_at(s + self.config.lookahead)
         if self.config.wide_corners:
-            turn = _wrap(self.route.point_at(s + self.config.corner_view)[2] - self.route.point_at(s)[2])
+            turn = wrap_angle(self.route.point_at(s + self.config.corner_view)[2] - self.route.point_at(s)[2])
             room = max(clearance(self.world, (tx, ty)) - self.config.tight_clearance, 0.0)
             shift = -math.copysign(self.config.wide_corners * min(abs(turn) / (math.pi / 2), 1.0) * room, turn)
             tx, ty = tx - shift * math.sin(heading), ty + shift * math.cos(heading)  # + = left of the route
-        return _wrap(math.atan2(ty - y, tx - x) - yaw)
+        return wrap_angle(math.atan2(ty - y, tx - x) - yaw)
 
     def _in_gap(self, pose) -> bool:
         """Whether a narrow stretch of the route lies within the lookahead behind or ahead of ``pose``."""
@@ -108,8 +108,3 @@ class Expert:
         if self.config.label_noise and self.rng.random() < self.config.label_noise:
             action = int(self.rng.choice([a for a in (LEFT, FORWARD, RIGHT) if a != action]))
         return action
-
-
-def _wrap(angle: float) -> float:
-    """``angle`` in [-pi, pi)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi

@@ -1,6 +1,6 @@
 """World files (JSON): format, validation, built-ins and the route geometry."""
 
-from .route import Route, RoutePoint
+from .route import Route, RoutePoint, wrap_angle
 from .world import (
     RANDOM_WORLDS, Obstacle, Wall, World, WorldError, builtin_worlds, clearance, load_world, mirror_world, parse_world,
     save_world, world_specs,
@@ -21,4 +21,5 @@ __all__ = [
     "parse_world",
     "save_world",
     "world_specs",
+    "wrap_angle",
 ]

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .route import Route
+from .route import Route, wrap_angle
 from .world import Obstacle, Wall, World, clearance, parse_world
 
 WIDTH = (1.4, 2.6)
@@ -112,7 +112,7 @@ def turns(centre: np.ndarray) -> np.ndarray:
     d = np.roll(centre, -1, axis=0) - centre  # leg i leaves corner i
     heading = np.arctan2(d[:, 1], d[:, 0])
     turn = heading - np.roll(heading, 1)  # at corner i: from leg i-1 to leg i
-    return np.degrees((turn + math.pi) % (2 * math.pi) - math.pi)
+    return np.degrees(wrap_angle(turn))
 
 
 def _corner_reach(width: float, turn):

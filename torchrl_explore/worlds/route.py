@@ -14,6 +14,12 @@ import numpy as np
 from .world import World
 
 
+def wrap_angle(angle):
+    """``angle`` wrapped to [-pi, pi), radians: a float, a numpy array or a torch tensor alike
+    (Python's ``%`` is a floor remainder for all three), so the numpy and batched twins share it."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
 @dataclass(frozen=True)
 class RoutePoint:
     """Where a position projects onto the route."""
