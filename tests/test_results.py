@@ -222,3 +222,27 @@ def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(
             assert int(r["expert"]) == expert.act(pose) or abs(abs(expert.heading_error(pose)) - 0.2) < 1e-3
     moved = [(float(a[2]), float(a[3])) != (float(b[2]), float(b[3])) for a, b in zip(rows[1:], rows[2:])]
     assert sum(moved) >= len(moved) - 1  # each row is the pose of its own step
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "batched"])
+def test_trace_expert_follows_the_rule_of_the_policys_training_labels(tmp_path, backend):
+    """A policy trained on wide-corner labels is traced beside the wide expert, not the centre line's."""
+    from torchrl_explore.batched.evaluation import run_batched_episodes
+    from torchrl_explore.control.evaluation import evaluate_policy, trained_labels
+    from torchrl_explore.teleop import Expert, ExpertConfig
+    from torchrl_explore.worlds import load_world
+
+    payload = torch.load(policy_path("explorer"), weights_only=True)
+    payload["dqn"] = {**payload["dqn"], "expert_wide_corners": 1.0}
+    wide_policy = tmp_path / "wide.pt"
+    torch.save(payload, wide_policy)
+    assert trained_labels(payload["dqn"]) == ExpertConfig(wide_corners=1.0)
+    assert trained_labels({}) == ExpertConfig()  # a file from before the option: the centre line
+    report = evaluate_policy(wide_policy, "circular_corridor", episodes=2, max_steps=40, start="route", progress=False,
+                             trace=True, run_episodes=run_batched_episodes if backend == "batched" else None)
+    world = load_world("circular_corridor")
+    wide, centre = Expert(world, ExpertConfig(wide_corners=1.0)), Expert(world)
+    rows = [row for trace in report["traces"] for row in trace]
+    near_band = [abs(abs(wide.heading_error(r[1:4])) - wide.config.dead_band) < 1e-3 for r in rows]
+    assert all(r[-1] == wide.act(r[1:4]) or edge for r, edge in zip(rows, near_band))
+    assert sum(r[-1] != centre.act(r[1:4]) for r in rows) >= 3  # the two rules differ here: the check can fail

@@ -19,6 +19,7 @@ from ..control.evaluation import Episode, GreedyPolicy, route_fraction
 from ..control.memory import FeatureHistory
 from ..control.network import actor_input
 from ..perception.depth_noise import KinectNoise
+from ..teleop.expert import ExpertConfig
 from .env import CAUSES, BatchedCorridorEnv
 
 
@@ -38,7 +39,7 @@ def greedy_outputs(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
                          start: str = "jitter", device: str = "cpu", depth_noise: KinectNoise | None = None,
-                         progress: bool = False, trace: bool = False, **overrides) -> list[Episode]:
+                         progress: bool = False, trace: bool | ExpertConfig = False, **overrides) -> list[Episode]:
     """``episodes`` greedy episodes of up to ``max_steps`` steps, run side by side.
 
     Args:
@@ -56,7 +57,8 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
             episodes would stand at zero until the last one ended).
         trace: each episode keeps a row of
             :data:`~torchrl_explore.control.evaluation.TRACE_COLUMNS` per step (the env labels
-            every frame with the expert's command for it).
+            every frame with the expert's command for it: by this rule if an
+            :class:`~torchrl_explore.teleop.ExpertConfig`, the centre line's if ``True``).
         overrides: further :class:`~torchrl_explore.envs.EnvConfig` fields.
     """
     if episodes < 1 or max_steps < 1:

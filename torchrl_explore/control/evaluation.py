@@ -17,7 +17,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..commands import REST
 from ..envs import REACHED_END, CorridorEnv
 from ..perception.depth_noise import DEPTH_NOISE, FrameNoise, KinectNoise
-from ..teleop.expert import Expert
+from ..teleop.expert import Expert, ExpertConfig
 from ..worlds import RANDOM_WORLDS, load_world
 from .memory import FeatureHistory
 from .network import actor_input, control_net
@@ -86,9 +86,17 @@ GOAL = "goal"
 TRACE_COLUMNS = ("step", "x", "y", "yaw", "min_depth", "command", "q_left", "q_forward", "q_right", "expert")
 """One row of an episode's trace per step: the pose and nearest depth reading the command was
 chosen at, the command, the three Q-values, and what the privileged expert teleoperator
-(:class:`~torchrl_explore.teleop.Expert`, following the route) would have commanded there.
-Where an episode crashes, the rows before it show whether the policy saw it coming (its
-Q-values fall) and where it left the expert's line."""
+(:class:`~torchrl_explore.teleop.Expert`, following the route by the rule of the labels the policy
+trained on: :func:`trained_labels`) would have commanded there. Where an episode crashes, the rows
+before it show whether the policy saw it coming (its Q-values fall) and where it left the expert's
+line."""
+
+
+def trained_labels(dqn: dict) -> ExpertConfig:
+    """The expert rule of a policy's training labels, from its file's ``dqn`` config: the trace
+    compares the policy with the labels it was taught (wide corners or the centre line), and a
+    policy trained without labels with the centre line's expert."""
+    return ExpertConfig(wide_corners=float(dqn.get("expert_wide_corners", 0.0)))
 CIRCLING = "circling"
 """The :func:`outcome` of an episode that ran to the time limit with too little route progress."""
 
@@ -168,14 +176,15 @@ def rank_episodes(episodes: list[Episode]) -> tuple[int, float]:
 
 
 def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = None,
-                depth_noise: KinectNoise | None = None, trace: bool = False) -> Episode:
+                depth_noise: KinectNoise | None = None, trace: bool | ExpertConfig = False) -> Episode:
     """Run ``policy`` (depth -> action) until the episode ends or ``max_steps`` pass.
 
     A policy with a memory of its commands (:class:`GreedyPolicy`) starts the episode at rest.
     With ``depth_noise``, the policy sees every frame corrupted by that sensor model (seeded
     ``seed``, so an episode repeats exactly); the env's own rules read the exact frame. With
     ``trace`` (a :class:`GreedyPolicy` only: it gives the Q-values) the episode keeps a row of
-    :data:`TRACE_COLUMNS` per step.
+    :data:`TRACE_COLUMNS` per step; an :class:`~torchrl_explore.teleop.ExpertConfig` is the rule of
+    its expert column (``True``: the centre line's).
     """
     if trace and not isinstance(policy, GreedyPolicy):
         raise TypeError("a trace needs a GreedyPolicy (its Q-values), got " + type(policy).__name__)
@@ -183,7 +192,7 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
     if isinstance(policy, GreedyPolicy):
         policy.rest()
     see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
-    expert = Expert(env.world) if trace else None
+    expert = Expert(env.world, ExpertConfig() if trace is True else trace) if trace else None
     score, trajectory, rows = 0.0, [_xy(info)], []
     for step in range(1, max_steps + 1):
         if trace:
@@ -213,7 +222,7 @@ def _xy(info: dict) -> tuple[float, float]:
 
 def run_test_episodes(env: CorridorEnv, policy, episodes: int, max_steps: int, seed: int,
                       progress: bool = False, depth_noise: KinectNoise | None = None,
-                      trace: bool = False) -> list[Episode]:
+                      trace: bool | ExpertConfig = False) -> list[Episode]:
     """``episodes`` episodes seeded ``seed``, ``seed + 1``, ...: the same seeds give the same starts
     (and the same ``depth_noise``, see :func:`run_episode`; and ``trace``)."""
     from tqdm import tqdm
@@ -259,7 +268,8 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     ``trajectories`` the report also holds each episode's (x, y) path. ``depth_noise``: a name
     of :data:`~torchrl_explore.perception.depth_noise.DEPTH_NOISE` ("kinect": the noise and
     missing pixels of perception training on every frame the policy sees), or None. With
-    ``trace`` the report also holds each episode's rows of :data:`TRACE_COLUMNS` (``traces``).
+    ``trace`` the report also holds each episode's rows of :data:`TRACE_COLUMNS` (``traces``), the
+    expert's by the rule of the policy's training labels (:func:`trained_labels`).
     ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model, progress=progress,
     trace=trace)``: another simulator's episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the
     pybullet env's.
@@ -273,6 +283,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
 
     perception, actor, meta = load_policy(policy_path)
     policy = GreedyPolicy(perception, actor)
+    trace = trained_labels(meta["dqn"]) if trace else False
     if run_episodes is not None:
         results = run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=DEPTH_NOISE.get(depth_noise),
                                progress=progress, trace=trace)
