@@ -120,6 +120,34 @@ def test_a_delta_is_written_and_read_a_few_transitions_at_a_time(tmp_path, monke
     assert rebuilt.writer.state_dict() == live.writer.state_dict()
 
 
+def test_a_full_disk_is_a_clear_error_before_anything_is_written(tmp_path, monkeypatch, capsys):
+    """torch.save on a full disk fails with "unexpected pos"; the check names the space instead,
+    and the checkpoint already written stays as it was."""
+    import shutil
+
+    from torchrl_explore.control import replay_checkpoint
+    from torchrl_explore.control.recipe import errors_as_exit
+
+    buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
+    for i in range(10):
+        _write(buffer, i)
+    record = deltas.save(buffer, None)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    for i in range(10, 20):
+        _write(buffer, i)
+    need = buffer.storage[torch.arange(1)].bytes() * 10
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(replay_checkpoint.shutil, "disk_usage", lambda path: usage._replace(free=need // 2))
+    with pytest.raises(OSError, match=r"not enough disk space for the replay checkpoint .* GB are free"):
+        deltas.save(buffer, record)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    with pytest.raises(SystemExit) as stop, errors_as_exit("explorer.py"):  # a recipe: one line, no traceback
+        deltas.save(buffer, record)
+    assert stop.value.code == 1 and capsys.readouterr().err.startswith("explorer.py: error: not enough disk space")
+    monkeypatch.setattr(replay_checkpoint.shutil, "disk_usage", lambda path: usage._replace(free=need * 2))
+    assert deltas.save(buffer, record)["write_count"] == 20  # room enough: it writes
+
+
 def test_a_record_whose_deltas_do_not_cover_the_buffer_is_a_clear_error(tmp_path):
     buffer, deltas = _buffer(), ReplayDeltas(tmp_path)
     for i in range(30):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import os
 import sys
@@ -240,7 +241,7 @@ def _check_device(device: str) -> None:
 @contextlib.contextmanager
 def errors_as_exit(script: str):
     """For a recipe's ``__main__``: bad input (a ValueError or missing file) ends it with one line
-    and exit code 2, a dead worker with one line naming it and exit code 1; no traceback."""
+    and exit code 2, a dead worker or a full disk with one line naming it and exit code 1; no traceback."""
     prog = os.path.basename(script)
     try:
         yield
@@ -249,6 +250,11 @@ def errors_as_exit(script: str):
         raise SystemExit(2) from None
     except WorkerError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+    except OSError as exc:
+        if exc.errno != errno.ENOSPC:
+            raise
+        print(f"{prog}: error: {exc.strerror}", file=sys.stderr)
         raise SystemExit(1) from None
 
 

@@ -18,6 +18,8 @@ buffer (40,000 frames of feature maps are 6 GB).
 
 from __future__ import annotations
 
+import errno
+import shutil
 from pathlib import Path
 
 import torch
@@ -49,6 +51,8 @@ class ReplayDeltas:
         since = previous["write_count"] if previous else 0
         start = max(since, end - capacity)
         needed = [name for name in (previous["deltas"] if previous else []) if _span(name)[1] > end - capacity]
+        if end > start:
+            self._check_disk_space(buffer.storage[torch.arange(start, start + 1) % capacity].bytes() * (end - start))
         for first in range(start, end, DELTA_FRAMES):
             last = min(first + DELTA_FRAMES, end)
             data: TensorDictBase = buffer.storage[torch.arange(first, last) % capacity]
@@ -57,6 +61,16 @@ class ReplayDeltas:
                 torch.save(data.to_dict(), tmp)
             needed.append(name)
         return {"deltas": needed, "write_count": end, "sampler": buffer.sampler.state_dict()}
+
+    def _check_disk_space(self, need: int) -> None:
+        """Refuse a checkpoint the disk cannot hold, before writing any of it: torch.save on a full
+        disk fails with a zip writer's "unexpected pos", which does not say what ran out."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        free = shutil.disk_usage(self.folder).free
+        if free < need * 1.05:
+            raise OSError(errno.ENOSPC, f"not enough disk space for the replay checkpoint in {self.folder}: its new "
+                          f"transitions need about {need / 1e9:.2f} GB, {free / 1e9:.2f} GB are free. The checkpoints "
+                          f"already written are intact: free some space and resume the run (--resume RUN)")
 
     def prune(self, keep: set[str]) -> None:
         """Delete the delta files that no checkpoint in ``keep`` needs, and the temporary files
