@@ -130,7 +130,8 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
 
 SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))
 RESULTS = sorted((Path(__file__).parents[1] / "data" / "policies").rglob("*.pt"))
-"""Measured policies kept in the repository, not the package (README: open routes in the explorer's pool)."""
+"""Measured policies kept in the repository, not the package (README, The explorer: the first explorer, open
+routes in the pool)."""
 
 
 @pytest.mark.parametrize("path", SHIPPED + RESULTS, ids=lambda p: f"{p.parent.name}/{p.stem}")
@@ -145,7 +146,7 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     assert path.stat().st_size <= 20e6
     perception, actor, meta = run_folder.load_policy(path)
     world = policy_group(path).removesuffix("-batched")
-    if world == "explorer" or path.parent.name == "explorer-open":
+    if world == "explorer" or path.parent.name.startswith("explorer"):
         assert meta["world"] == "random"
         world = Path(__file__).parents[1] / "data" / "worlds" / "hexagon_ring.json"
     else:
@@ -198,7 +199,7 @@ def test_a_policys_subnormal_control_weights_load_as_zero(tmp_path):
 def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(tmp_path, backend):
     import csv
 
-    from torchrl_explore.control.evaluation import TRACE_COLUMNS
+    from torchrl_explore.control.evaluation import TRACE_COLUMNS, trained_labels
     from torchrl_explore.teleop import Expert
     from torchrl_explore.worlds import load_world
 
@@ -211,7 +212,7 @@ def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(
         rows = list(csv.reader(f))
     assert Path(report["trace"]) == tmp_path / "trace" / "explorer-circular_corridor.csv"
     assert rows[0] == ["episode", *TRACE_COLUMNS] and "traces" not in report
-    expert = Expert(load_world("circular_corridor"))
+    expert = Expert(load_world("circular_corridor"), trained_labels(run_folder.read_policy_payload("explorer")["dqn"]))
     for episode, summary in enumerate(report["episodes"]):
         mine = [dict(zip(rows[0], map(float, r))) for r in rows[1:] if int(r[0]) == episode]
         assert [int(r["step"]) for r in mine] == list(range(summary["steps"]))  # one row per step, in order
@@ -226,23 +227,26 @@ def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(
 
 @pytest.mark.parametrize("backend", ["pybullet", "batched"])
 def test_trace_expert_follows_the_rule_of_the_policys_training_labels(tmp_path, backend):
-    """A policy trained on wide-corner labels is traced beside the wide expert, not the centre line's."""
+    """A policy's trace is beside the expert of its own training labels: the wide expert for one
+    trained with ``expert_wide_corners``, the centre line's for one without."""
     from torchrl_explore.batched.evaluation import run_batched_episodes
     from torchrl_explore.control.evaluation import evaluate_policy, trained_labels
     from torchrl_explore.teleop import Expert, ExpertConfig
     from torchrl_explore.worlds import load_world
 
-    payload = torch.load(policy_path("explorer"), weights_only=True)
-    payload["dqn"] = {**payload["dqn"], "expert_wide_corners": 1.0}
-    wide_policy = tmp_path / "wide.pt"
-    torch.save(payload, wide_policy)
-    assert trained_labels(payload["dqn"]) == ExpertConfig(wide_corners=1.0)
-    assert trained_labels({}) == ExpertConfig()  # a file from before the option: the centre line
-    report = evaluate_policy(wide_policy, "circular_corridor", episodes=2, max_steps=40, start="route", progress=False,
-                             trace=True, run_episodes=run_batched_episodes if backend == "batched" else None)
     world = load_world("circular_corridor")
-    wide, centre = Expert(world, ExpertConfig(wide_corners=1.0)), Expert(world)
-    rows = [row for trace in report["traces"] for row in trace]
-    near_band = [abs(abs(wide.heading_error(r[1:4])) - wide.config.dead_band) < 1e-3 for r in rows]
-    assert all(r[-1] == wide.act(r[1:4]) or edge for r, edge in zip(rows, near_band))
-    assert sum(r[-1] != centre.act(r[1:4]) for r in rows) >= 3  # the two rules differ here: the check can fail
+    payload = torch.load(policy_path("explorer"), weights_only=True)
+    assert trained_labels({}) == ExpertConfig()  # a file from before the option: the centre line
+    for wide_corners in (1.0, 0.0):
+        payload["dqn"] = {**payload["dqn"], "expert_wide_corners": wide_corners}
+        assert trained_labels(payload["dqn"]) == ExpertConfig(wide_corners=wide_corners)
+        torch.save(payload, tmp_path / "policy.pt")
+        report = evaluate_policy(tmp_path / "policy.pt", "circular_corridor", episodes=2, max_steps=40, start="route",
+                                 progress=False, trace=True,
+                                 run_episodes=run_batched_episodes if backend == "batched" else None)
+        own = Expert(world, ExpertConfig(wide_corners=wide_corners))
+        other = Expert(world, ExpertConfig(wide_corners=1.0 - wide_corners))
+        rows = [row for trace in report["traces"] for row in trace]
+        near_band = [abs(abs(own.heading_error(r[1:4])) - own.config.dead_band) < 1e-3 for r in rows]
+        assert all(r[-1] == own.act(r[1:4]) or edge for r, edge in zip(rows, near_band))
+        assert sum(r[-1] != other.act(r[1:4]) for r in rows) >= 3  # the two rules differ here: the check can fail

@@ -219,7 +219,8 @@ PRESETS: dict[str, DQNConfig] = {
 # back; 3-step returns; a replay memory of the last 25,000 frames (3.8 GB of feature maps) sampled 64 at
 # a time; epsilon annealed over 30,000 frames; the target network copied every 1,000 gradient
 # steps; a checkpoint every 25,000 frames (the unseen worlds' goals swing from one to the next:
-# pick one by validation).
+# pick one by validation). Its labels take bends on their outer side (wide corners, margin 3.0), and
+# a fifth of the pool's worlds are open routes, a fifth have an obstacle just past a corner.
 PRESETS["explorer"] = PRESETS["tuned"].replace(
     iterations=250_000,
     hidden=(256, 256, 128),
@@ -228,7 +229,8 @@ PRESETS["explorer"] = PRESETS["tuned"].replace(
     learning_starts=5_000,
     target_update=1_000,
     eps_steps=30_000,
-    expert_margin=1.0,
+    expert_margin=3.0,
+    expert_wide_corners=1.0,
     last_action=True,
     history=(8, 16, 24),
     state_pool=(3, 2),
@@ -237,6 +239,7 @@ PRESETS["explorer"] = PRESETS["tuned"].replace(
     q_every=10_000,
     test_every=50_000,
     checkpoint_every=25_000,
+    env={**PRESETS["tuned"].env, "open_routes": 0.2, "corner_obstacles": 0.2},
 )
 
 
