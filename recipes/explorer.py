@@ -8,10 +8,10 @@ torch, each starting a new episode in a world drawn from the pool. The pool is s
 ``--seed`` and never holds a world of ``worlds generate --seed``, so those stay unseen. The
 ``explorer`` preset is ``tuned`` (progress reward, episodes end after 20 steps without route
 progress) with what reached the most unseen worlds (README, The explorer): the expert-margin
-loss (3.0) towards labels that take bends on their outer side, a fifth of the pool open routes and a
-fifth with an obstacle just past a corner, a left-right symmetric network on the shipped symmetric CNN's features (averaged over
-3 x 2 cells), the last command, the pooled features of the frames 8, 16 and 24 steps back,
-3-step returns, 250,000 frames with a checkpoint every 25,000.
+loss (3.0) towards labels that take bends on their outer side, a fifth of the pool open routes
+and a fifth with an obstacle just past a corner, a left-right symmetric network on the shipped
+symmetric CNN's features (averaged over 3 x 2 cells), the last command, the pooled features of
+the frames 8, 16 and 24 steps back, 3-step returns, 250,000 frames with a checkpoint every 25,000.
 
     python recipes/explorer.py                                   # 250k frames, 64 robots, 1000 worlds
     python recipes/explorer.py --device cuda --envs 256          # on a GPU

@@ -90,13 +90,6 @@ chosen at, the command, the three Q-values, and what the privileged expert teleo
 trained on: :func:`trained_labels`) would have commanded there. Where an episode crashes, the rows
 before it show whether the policy saw it coming (its Q-values fall) and where it left the expert's
 line."""
-
-
-def trained_labels(dqn: dict) -> ExpertConfig:
-    """The expert rule of a policy's training labels, from its file's ``dqn`` config: the trace
-    compares the policy with the labels it was taught (wide corners or the centre line), and a
-    policy trained without labels with the centre line's expert."""
-    return ExpertConfig(wide_corners=float(dqn.get("expert_wide_corners", 0.0)))
 CIRCLING = "circling"
 """The :func:`outcome` of an episode that ran to the time limit with too little route progress."""
 
@@ -256,6 +249,13 @@ def mean_q(actor, states: torch.Tensor) -> list[float]:
     an actor that reads its last command)."""
     td = actor(actor_input(actor, states))
     return td["action_value"].mean(0).tolist()
+
+
+def trained_labels(dqn: dict) -> ExpertConfig:
+    """The expert rule of a policy's training labels, from its file's ``dqn`` config: the trace
+    compares the policy with the labels it was taught (wide corners or the centre line), and a
+    policy trained without labels with the centre line's expert."""
+    return ExpertConfig(wide_corners=float(dqn.get("expert_wide_corners", 0.0)))
 
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
