@@ -74,6 +74,10 @@ class EnvConfig:
     """Share of the random worlds given one more obstacle just past a corner, in view as the
     robot comes round it (``worlds generate --corner-obstacle``), where the generator's own
     obstacles never stand."""
+    tight_bends: float = 0.0
+    """Share of the random worlds drawn as tight rings (``worlds generate --tight-bends``): many
+    corners on short legs, and steps whose second corner turns the other way before it is in view
+    (as in a cross-shaped ring), which the usual rings never hold."""
 
     def __post_init__(self):
         if self.reward not in REWARDS:
@@ -82,7 +86,7 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
-        for name in ("open_routes", "corner_obstacles"):
+        for name in ("open_routes", "corner_obstacles", "tight_bends"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"EnvConfig.{name} is a share of worlds, from 0 to 1; got {getattr(self, name)!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
@@ -341,16 +345,17 @@ class CorridorEnv(gym.Env):
 
     # -- internals -------------------------------------------------------------------------------
     def _random_world(self) -> World:
-        """A new random world, with an obstacle past a corner for a share ``corner_obstacles`` of
-        them and cut into an open route for a share ``open_routes`` (no draw for either at 0, so a
-        seed gives the same worlds as before the options existed)."""
+        """A new random world: a tight ring for a share ``tight_bends`` of them, with an obstacle
+        past a corner for a share ``corner_obstacles`` and cut into an open route for a share
+        ``open_routes`` (no draw for any at 0, so a seed gives the same worlds as before the options
+        existed)."""
         rng = self.np_random
 
         def draw(share: float) -> bool:
             return share > 0 and bool(rng.random() < share)
 
         near, cut = draw(self.config.corner_obstacles), draw(self.config.open_routes)
-        return random_world(rng, open_end=cut, corner_obstacle=near)
+        return random_world(rng, open_end=cut, corner_obstacle=near, tight=draw(self.config.tight_bends))
 
     def _set_world(self, world: World) -> None:
         """Build ``world``'s simulation (replacing the current one, unless it is that world)."""

@@ -15,7 +15,12 @@ boxes, cylinders):
   corridor whose route ends at a wall (as the straight corridor's does): a ring has no end, so a
   policy trained on rings alone takes every wall ahead for a corner and turns before it;
 - on request, one more obstacle just past a corner, in view as the robot comes round it, which
-  the slots along the legs never place (their nearest is 3.2 m past a 2.4 m ring's corner).
+  the slots along the legs never place (their nearest is 3.2 m past a 2.4 m ring's corner);
+- on request, tight bends: up to twelve corners on legs only just long enough for their bends,
+  and steps (a corner, then one turning the other way a corridor's width further on) closer
+  than two walls and their solid would allow beside each other: a turn that must start before
+  the next corner is in view, as in a cross-shaped ring, which the usual rings (every leg with
+  0.8 m of straight wall, no two legs nearer than that) never hold.
 
 The route is the ring's centre line, stepping aside through each obstacle's free gap, so the
 route keeps at least 0.45 m from every wall and obstacle. Any layout that breaks a rule (legs too
@@ -49,7 +54,11 @@ SOLID_BETWEEN = 0.4
 SLOT = 3.2
 """Length of corridor, metres, that holds one obstacle or one dead-end opening."""
 CORNER_STRAIGHT = 0.8
-"""Least straight wall, metres, on every leg between its two corners."""
+"""Least straight wall, metres, on every leg between its two corners (none on a tight ring's)."""
+LEG_EXTRA = (0.5, 7.0)
+"""Range of a leg's length beyond the least its corners need, metres, before the ring is closed."""
+TIGHT_LEG_EXTRA = (0.0, 2.5)
+"""The same on a tight ring (:func:`random_layout` ``tight``)."""
 DETOUR = 1.0
 """The route reaches an obstacle's gap this far, metres, before the obstacle's centre and leaves
 it as far after."""
@@ -92,6 +101,8 @@ class Layout:
     """(m, 2) the route: the centre line with the steps aside through the obstacles' gaps."""
     cut: np.ndarray | None = None
     """(2, 2) the wall across the ring that ends an open route (its centre line), or None: a loop."""
+    tight: bool = False
+    """Drawn as a tight ring (:func:`random_layout`)."""
 
     @property
     def turns(self) -> np.ndarray:
@@ -137,24 +148,34 @@ CORNER_STREAM = 0x9003
 draws it: apart from the rings' and the cuts', so neither changes with the share."""
 
 
-def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstacles: float = 0.0) -> list[World]:
+TIGHT_STREAM = 0x9004
+"""Second word of the stream that picks which pool worlds are tight rings, and draws them in
+place of the pool's own ring (which is still drawn, so the other worlds stay as they are)."""
+
+
+def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstacles: float = 0.0,
+                  tight_bends: float = 0.0) -> list[World]:
     """The first ``count`` worlds of the pool of random worlds that a run seeded ``seed`` trains on
     (the batched backend's ``world="random"``; ``worlds pool`` writes them as files), a share
-    ``open_routes`` of them cut into open routes (see :func:`open_route`), a share
-    ``corner_obstacles`` with one more obstacle just past a corner (:func:`obstacle_past_corner`).
+    ``tight_bends`` of them tight rings (:func:`random_layout` ``tight``), a share ``open_routes``
+    cut into open routes (see :func:`open_route`), a share ``corner_obstacles`` with one more
+    obstacle just past a corner (:func:`obstacle_past_corner`).
 
     The pool is drawn in order, so the first ``count`` worlds of a larger pool are these. Driving
     a policy in the worlds it trained on beside unseen ones (``worlds generate``) tells a policy
     that has not learnt to drive from one that does not carry what it learnt to new worlds.
     """
-    for name, share in (("open_routes", open_routes), ("corner_obstacles", corner_obstacles)):
+    shares = (("open_routes", open_routes), ("corner_obstacles", corner_obstacles), ("tight_bends", tight_bends))
+    for name, share in shares:
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"{name} is a share of the pool's worlds, from 0 to 1; got {share!r}")
     rng, cuts = np.random.default_rng([seed, POOL_STREAM]), np.random.default_rng([seed, OPEN_STREAM])
-    near = np.random.default_rng([seed, CORNER_STREAM])
+    near, tight = np.random.default_rng([seed, CORNER_STREAM]), np.random.default_rng([seed, TIGHT_STREAM])
     worlds = []
     for i in range(count):
         layout = random_layout(rng)
+        if tight.random() < tight_bends:
+            layout = random_layout(tight, tight=True)
         if near.random() < corner_obstacles:
             layout = obstacle_past_corner(layout, near)
         if cuts.random() < open_routes:
@@ -164,7 +185,8 @@ def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstac
 
 
 def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
-                 dead_ends: bool | None = None, open_end: bool = False, corner_obstacle: bool = False) -> World:
+                 dead_ends: bool | None = None, open_end: bool = False, corner_obstacle: bool = False,
+                 tight: bool = False) -> World:
     """A random corridor world (see the module docstring for what it holds).
 
     Args:
@@ -174,8 +196,9 @@ def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: 
         dead_ends: force dead-end side corridors on or off; ``None`` draws it (about half).
         open_end: cut the ring into an open route that ends at a wall (:func:`open_route`).
         corner_obstacle: one more obstacle just past a corner (:func:`obstacle_past_corner`).
+        tight: a tight ring (:func:`random_layout`).
     """
-    layout = random_layout(rng, obstacles, dead_ends)
+    layout = random_layout(rng, obstacles, dead_ends, tight)
     if corner_obstacle:
         layout = obstacle_past_corner(layout, rng)
     return build_world(open_route(layout, rng) if open_end else layout, name)
@@ -258,17 +281,24 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
 
 
 def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
-                  dead_ends: bool | None = None) -> Layout:
-    """Draw a :class:`Layout`; see :func:`random_world`."""
+                  dead_ends: bool | None = None, tight: bool = False) -> Layout:
+    """Draw a :class:`Layout`; see :func:`random_world`.
+
+    A ``tight`` ring has more corners (rectilinear: 4-12, free: 5-9, one to four of them turning
+    against the ring) on legs with no straight wall between their bends and at most
+    :data:`TIGHT_LEG_EXTRA` more, and may hold steps (two corners turning opposite ways, each by at
+    most 90 degrees) whose outer legs are nearer than two walls and their solid: such legs are
+    never side by side, so nothing lies between them to keep apart.
+    """
     width = float(rng.uniform(*WIDTH))
     rectilinear = bool(rng.random() < 0.5)
-    centre = _centre_line(rng, width, rectilinear)
+    centre = _centre_line(rng, width, rectilinear, tight)
     if rng.random() < 0.5:  # drive it clockwise: every left-hand corner becomes a right-hand one
         centre = centre[::-1].copy()
     obstacles = bool(rng.random() < 0.6) if obstacles is None else obstacles
     dead_ends = bool(rng.random() < 0.5) if dead_ends is None else dead_ends
     ends, obs, route = _features(rng, centre, width, obstacles, dead_ends)
-    return Layout(centre, width, float(rng.uniform(*HEIGHT)), rectilinear, ends, obs, route)
+    return Layout(centre, width, float(rng.uniform(*HEIGHT)), rectilinear, ends, obs, route, tight=tight)
 
 
 def build_world(layout: Layout, name: str = "random") -> World:
@@ -286,7 +316,7 @@ def build_world(layout: Layout, name: str = "random") -> World:
         route=tuple((float(x), float(y)) for x, y in route),
         loop=layout.cut is None,
         obstacles=layout.obstacles,
-        description=(f"random {'rectilinear' if layout.rectilinear else 'free'} ring"
+        description=(f"random {'tight ' if layout.tight else ''}{'rectilinear' if layout.rectilinear else 'free'} ring"
                      f"{'' if layout.cut is None else ' cut into an open route that ends at a wall'}, "
                      f"{'clockwise' if layout.clockwise else 'counter-clockwise'}, {len(layout.centre)} corners "
                      f"({against} turning against the ring), {layout.width:.2f} m wide, "
@@ -296,18 +326,18 @@ def build_world(layout: Layout, name: str = "random") -> World:
 
 
 # -- the centre line ------------------------------------------------------------------------------
-def _centre_line(rng, width: float, rectilinear: bool) -> np.ndarray:
+def _centre_line(rng, width: float, rectilinear: bool, tight: bool = False) -> np.ndarray:
     """Counter-clockwise corners of a closed centre line that fits the rules (drawn until one does)."""
     for _ in range(10_000):
-        turn = _draw_turns(rng, rectilinear)
+        turn = _draw_turns(rng, rectilinear, tight)
         if turn is None:
             continue
         heading = np.cumsum(np.radians(turn))
         legs = np.stack([np.cos(heading), np.sin(heading)], axis=1)  # leg i follows the turn at corner i
-        # Each leg must hold both corners' wall offsets and a straight part between them.
+        # Each leg must hold both corners' wall offsets and (but on a tight ring) a straight part between them.
         reach = _corner_reach(width, turn)
-        least = reach + np.roll(reach, -1) + CORNER_STRAIGHT
-        length = least + rng.uniform(0.5, 7.0, len(turn))
+        least = reach + np.roll(reach, -1) + (0.0 if tight else CORNER_STRAIGHT)
+        length = least + rng.uniform(*(TIGHT_LEG_EXTRA if tight else LEG_EXTRA), len(turn))
         # Close the ring: the nearest lengths whose legs sum to zero (a least-squares projection).
         a = legs.T
         length = length - a.T @ np.linalg.solve(a @ a.T, a @ length)
@@ -315,19 +345,19 @@ def _centre_line(rng, width: float, rectilinear: bool) -> np.ndarray:
             continue
         # Corner i starts leg i; the last leg ends back at corner 0.
         corners = np.concatenate([[np.zeros(2)], np.cumsum(legs * length[:, None], axis=0)])[:-1]
-        if _fits(corners, width) and length.sum() <= 60.0:
+        if _fits(corners, width, steps=tight) and length.sum() <= 60.0 and (not tight or _walls_apart(corners, width)):
             return corners - corners.min(axis=0) + 1.0
     raise RuntimeError("no random ring fits the rules in 10,000 draws")  # never seen; a bug if it happens
 
 
-def _draw_turns(rng, rectilinear: bool) -> np.ndarray | None:
+def _draw_turns(rng, rectilinear: bool, tight: bool = False) -> np.ndarray | None:
     """Signed turns (degrees) that sum to one full left turn, or None if a draw missed the ranges."""
     if rectilinear:
-        right = int(rng.integers(0, 3))
+        right = int(rng.integers(1, 5) if tight else rng.integers(0, 3))
         turn = np.array([90.0] * (4 + right) + [-90.0] * right)
     else:
-        n = int(rng.integers(4, 8))
-        right = int(rng.integers(0, 3)) if n >= 5 else 0
+        n = int(rng.integers(5, 10) if tight else rng.integers(4, 8))
+        right = int(rng.integers(1, 4)) if tight else int(rng.integers(0, 3)) if n >= 5 else 0
         low, high = 180.0 - CORNER_ANGLE[1], 180.0 - CORNER_ANGLE[0]
         negative = rng.uniform(low, high, right)
         positive = rng.uniform(low, high, n - right)
@@ -338,16 +368,37 @@ def _draw_turns(rng, rectilinear: bool) -> np.ndarray | None:
     return rng.permutation(turn)
 
 
-def _fits(corners: np.ndarray, width: float) -> bool:
-    """Whether legs that do not share a corner keep two walls and ``SOLID_BETWEEN`` apart."""
+def _fits(corners: np.ndarray, width: float, steps: bool = False) -> bool:
+    """Whether legs that do not share a corner keep two walls and ``SOLID_BETWEEN`` apart; with
+    ``steps``, but for the two legs either side of a step (a leg whose two corners turn opposite
+    ways, neither by more than 90 degrees), which lie one beyond the other, never side by side."""
     n = len(corners)
     apart = width + 2 * WALL_THICKNESS + SOLID_BETWEEN
+    turn = turns(corners)
     for i in range(n):
         for j in range(i + 2, n):
             if i == 0 and j == n - 1:
                 continue  # they share corner 0
+            middle = i + 1 if j == i + 2 else (j + 1) % n if i + n - j == 2 else None
+            if (steps and middle is not None and turn[middle] * turn[(middle + 1) % n] < 0
+                    and max(abs(turn[middle]), abs(turn[(middle + 1) % n])) <= 90.0 + 1e-6):
+                continue
             if _segment_gap(corners[i], corners[(i + 1) % n], corners[j], corners[(j + 1) % n]) < apart:
                 return False
+    return True
+
+
+def _walls_apart(corners: np.ndarray, width: float) -> bool:
+    """Whether neither wall's back face crosses itself: the outer side of a sharp corner reaches
+    further from the centre line than :func:`_fits`'s gap between legs allows for. Checked on
+    tight rings only; the usual rings keep their draws (the shipped policies trained on them)."""
+    n = len(corners)
+    for side in (1.0, -1.0):
+        face = _offset(corners, side * (width / 2 + WALL_THICKNESS))
+        for i in range(n):
+            for j in range(i + 2, n):
+                if not (i == 0 and j == n - 1) and _segment_gap(face[i], face[(i + 1) % n], face[j], face[(j + 1) % n]) <= 0.0:
+                    return False
     return True
 
 
