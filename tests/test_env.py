@@ -293,6 +293,20 @@ def test_corner_obstacles_add_one_to_that_share_of_the_random_worlds():
         CorridorEnv("random", corner_obstacles=1.5)
 
 
+def test_tight_bends_draw_that_share_of_the_random_worlds_as_tight_rings():
+    from torchrl_explore.worlds.generate import random_world
+
+    env = CorridorEnv("random", tight_bends=1.0)
+    for seed in range(2):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)  # what the env drew: the share's draw, then the world
+        assert rng.random() < 1.0
+        assert env.world.to_dict() == random_world(rng, tight=True).to_dict() and "tight" in env.world.description
+    env.close()
+    with pytest.raises(ValueError, match="tight_bends is a share"):
+        CorridorEnv("random", tight_bends=-1)
+
+
 def test_a_list_of_worlds_draws_one_per_episode():
     env = CorridorEnv(["straight_corridor", "circular_corridor"])
     seen = set()

@@ -12,11 +12,15 @@ from torchrl_explore.teleop import Expert
 from torchrl_explore.worlds import Route, clearance, parse_world
 from torchrl_explore.worlds.generate import (
     CORNER_ANGLE,
+    CORNER_STRAIGHT,
     HEIGHT,
     MIN_GAP,
     WALL_THICKNESS,
     WIDTH,
     PAST_CORNER,
+    SOLID_BETWEEN,
+    _corner_reach,
+    _segment_gap,
     build_world,
     obstacle_past_corner,
     open_route,
@@ -207,6 +211,73 @@ def test_a_pool_with_corner_obstacles_holds_the_same_walls_and_cuts():
     assert training_pool(4, 10, open_routes=0.25, corner_obstacles=0.5) == near[:10]
     with pytest.raises(ValueError, match="corner_obstacles is a share"):
         training_pool(4, 2, corner_obstacles=2.0)
+
+
+def _walls_cross(world) -> bool:
+    """Whether two walls cross or overlap anywhere but where they meet end to end."""
+    ends = [(np.asarray(w.start), np.asarray(w.end)) for w in world.walls]
+    for i, (p, q) in enumerate(ends):
+        for r, s in ends[i + 1:]:
+            if _segment_gap(p, q, r, s) < 1e-9 and min(np.linalg.norm(a - b) for a in (p, q) for b in (r, s)) > 1e-6:
+                return True
+    return False
+
+
+@pytest.fixture(scope="module")
+def tight():
+    """(layout, world) of tight rings, 40 seeds."""
+    return [(layout, build_world(layout)) for layout in (random_layout(np.random.default_rng(s), tight=True) for s in range(40))]
+
+
+def test_tight_rings_hold_steps_and_short_legs_the_usual_rings_never_do(drawn, tight):
+    """Tight rings: more corners, legs with no straight wall between their bends, and steps (two
+    corners turning opposite ways) whose outer legs are nearer than two walls and their solid; the
+    walls never cross, and the route keeps its 0.45 m."""
+
+    def nearest_step(layout) -> float:  # the least gap between legs i and i + 2 across a step
+        c, n, turn = layout.centre, len(layout.centre), layout.turns
+        return min((_segment_gap(c[i], c[(i + 1) % n], c[(i + 2) % n], c[(i + 3) % n]) for i in range(n)
+                    if turn[(i + 1) % n] * turn[(i + 2) % n] < 0), default=np.inf)
+
+    def least_straight(layout) -> float:  # the shortest straight wall between two bends
+        c, n = layout.centre, len(layout.centre)
+        reach = _corner_reach(layout.width, layout.turns)
+        return min(np.linalg.norm(c[(i + 1) % n] - c[i]) - reach[i] - reach[(i + 1) % n] for i in range(n))
+
+    apart = lambda layout: layout.width + 2 * WALL_THICKNESS + SOLID_BETWEEN  # noqa: E731
+    for layouts, is_tight in ((drawn, False), (tight, True)):
+        for layout, world in layouts:
+            assert world.loop and parse_world(world.to_dict()) == world
+            assert ("tight" in world.description) == is_tight
+            assert route_clearance(world) >= MIN_GAP / 2 - 1e-3, world.description
+            assert abs(layout.turns.sum()) == pytest.approx(360.0)
+    for layout, world in tight:
+        assert not _walls_cross(world), world.description
+    usual = [layout for layout, _ in drawn]
+    assert all(nearest_step(layout) >= apart(layout) for layout in usual)
+    assert min(least_straight(layout) for layout in usual) >= CORNER_STRAIGHT - 1e-6
+    layouts = [layout for layout, _ in tight]
+    assert sum(nearest_step(layout) < apart(layout) for layout in layouts) >= 20
+    assert sum(least_straight(layout) < CORNER_STRAIGHT for layout in layouts) >= 20
+    assert max(len(layout.centre) for layout in layouts) == 12
+    assert max(len(layout.centre) for layout in usual) <= 8
+    assert {layout.rectilinear for layout in layouts} == {True, False}
+
+
+def test_a_pool_with_tight_bends_holds_the_other_worlds_as_they_were():
+    plain, mixed = training_pool(4, 40, open_routes=0.25), training_pool(4, 40, open_routes=0.25, tight_bends=0.5)
+    is_tight = ["tight" in w.description for w in mixed]
+    assert 10 <= sum(is_tight) <= 30
+    assert [a for a, t in zip(plain, is_tight) if not t] == [b for b, t in zip(mixed, is_tight) if not t]
+    assert training_pool(4, 10, open_routes=0.25, tight_bends=0.5) == mixed[:10]
+    with pytest.raises(ValueError, match="tight_bends is a share"):
+        training_pool(4, 2, tight_bends=1.5)
+
+
+def test_the_expert_laps_a_tight_cross_shaped_ring():
+    world = random_world(np.random.default_rng(6), tight=True)
+    assert "12 corners (4 turning against the ring)" in world.description
+    _expert_lap(world, 6)
 
 
 def test_the_expert_laps_a_world_with_an_obstacle_past_a_corner():
