@@ -284,7 +284,7 @@ def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
                   dead_ends: bool | None = None, tight: bool = False) -> Layout:
     """Draw a :class:`Layout`; see :func:`random_world`.
 
-    A ``tight`` ring has more corners (rectilinear: 4-12, free: 5-9, one to four of them turning
+    A ``tight`` ring has more corners (rectilinear: 6-12, free: 5-9, one to four of them turning
     against the ring) on legs with no straight wall between their bends and at most
     :data:`TIGHT_LEG_EXTRA` more, and may hold steps (two corners turning opposite ways, each by at
     most 90 degrees) whose outer legs are nearer than two walls and their solid: such legs are
