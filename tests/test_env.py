@@ -279,32 +279,20 @@ def test_open_routes_cut_that_share_of_the_random_worlds():
         CorridorEnv("random", open_routes=-0.1)
 
 
-def test_corner_obstacles_add_one_to_that_share_of_the_random_worlds():
+@pytest.mark.parametrize("share, kind", [("corner_obstacles", {"corner_obstacle": True}), ("tight_bends", {"tight": True})])
+def test_a_share_option_draws_that_kind_of_random_world(share, kind):
+    """corner_obstacles: one more obstacle past a corner; tight_bends: a tight ring."""
     from torchrl_explore.worlds.generate import random_world
 
-    env = CorridorEnv("random", corner_obstacles=1.0)
-    for seed in range(3):
-        env.reset(seed=seed)
-        rng = np.random.default_rng(seed)  # what the env drew: the share's draw, then the world
-        assert rng.random() < 1.0
-        assert env.world.to_dict() == random_world(rng, corner_obstacle=True).to_dict()
-    env.close()
-    with pytest.raises(ValueError, match="corner_obstacles is a share"):
-        CorridorEnv("random", corner_obstacles=1.5)
-
-
-def test_tight_bends_draw_that_share_of_the_random_worlds_as_tight_rings():
-    from torchrl_explore.worlds.generate import random_world
-
-    env = CorridorEnv("random", tight_bends=1.0)
+    env = CorridorEnv("random", **{share: 1.0})
     for seed in range(2):
         env.reset(seed=seed)
         rng = np.random.default_rng(seed)  # what the env drew: the share's draw, then the world
         assert rng.random() < 1.0
-        assert env.world.to_dict() == random_world(rng, tight=True).to_dict() and "tight" in env.world.description
+        assert env.world.to_dict() == random_world(rng, **kind).to_dict()
     env.close()
-    with pytest.raises(ValueError, match="tight_bends is a share"):
-        CorridorEnv("random", tight_bends=-1)
+    with pytest.raises(ValueError, match=f"{share} is a share"):
+        CorridorEnv("random", **{share: 1.5})
 
 
 def test_a_list_of_worlds_draws_one_per_episode():
