@@ -389,9 +389,10 @@ def _fits(corners: np.ndarray, width: float, steps: bool = False) -> bool:
 
 
 def _walls_apart(corners: np.ndarray, width: float) -> bool:
-    """Whether neither wall's back face crosses itself: the outer side of a sharp corner reaches
-    further from the centre line than :func:`_fits`'s gap between legs allows for. Checked on
-    tight rings only; the usual rings keep their draws (the shipped policies trained on them)."""
+    """Whether neither wall's back face crosses itself: a wall's corners reach further from the
+    centre line than :func:`_fits`'s gap between legs allows for (a sharp corner's outer side, two
+    corners facing each other diagonally). Checked on tight rings only; the usual rings keep their
+    draws (the shipped policies trained on them), about one in 150 with two walls touching there."""
     n = len(corners)
     for side in (1.0, -1.0):
         face = _offset(corners, side * (width / 2 + WALL_THICKNESS))
