@@ -368,23 +368,28 @@ def _draw_turns(rng, rectilinear: bool, tight: bool = False) -> np.ndarray | Non
     return rng.permutation(turn)
 
 
+def _legs_apart(n: int):
+    """The pairs ``(i, j)``, ``i < j``, of a closed ring's ``n`` legs that share no corner."""
+    for i in range(n):
+        for j in range(i + 2, n):
+            if not (i == 0 and j == n - 1):  # legs 0 and n - 1 share corner 0
+                yield i, j
+
+
 def _fits(corners: np.ndarray, width: float, steps: bool = False) -> bool:
     """Whether legs that do not share a corner keep two walls and ``SOLID_BETWEEN`` apart; with
     ``steps``, but for the two legs either side of a step (a leg whose two corners turn opposite
     ways, neither by more than 90 degrees), which lie one beyond the other, never side by side."""
     n = len(corners)
     apart = width + 2 * WALL_THICKNESS + SOLID_BETWEEN
-    turn = turns(corners)
-    for i in range(n):
-        for j in range(i + 2, n):
-            if i == 0 and j == n - 1:
-                continue  # they share corner 0
-            middle = i + 1 if j == i + 2 else (j + 1) % n if i + n - j == 2 else None
-            if (steps and middle is not None and turn[middle] * turn[(middle + 1) % n] < 0
-                    and max(abs(turn[middle]), abs(turn[(middle + 1) % n])) <= 90.0 + 1e-6):
-                continue
-            if _segment_gap(corners[i], corners[(i + 1) % n], corners[j], corners[(j + 1) % n]) < apart:
-                return False
+    turn = turns(corners) if steps else None
+    for i, j in _legs_apart(n):
+        middle = i + 1 if j == i + 2 else (j + 1) % n if i + n - j == 2 else None
+        if (steps and middle is not None and turn[middle] * turn[(middle + 1) % n] < 0
+                and max(abs(turn[middle]), abs(turn[(middle + 1) % n])) <= 90.0 + 1e-6):
+            continue
+        if _segment_gap(corners[i], corners[(i + 1) % n], corners[j], corners[(j + 1) % n]) < apart:
+            return False
     return True
 
 
@@ -394,13 +399,9 @@ def _walls_apart(corners: np.ndarray, width: float) -> bool:
     corners facing each other diagonally). Checked on tight rings only; the usual rings keep their
     draws (the shipped policies trained on them), about one in 150 with two walls touching there."""
     n = len(corners)
-    for side in (1.0, -1.0):
-        face = _offset(corners, side * (width / 2 + WALL_THICKNESS))
-        for i in range(n):
-            for j in range(i + 2, n):
-                if not (i == 0 and j == n - 1) and _segment_gap(face[i], face[(i + 1) % n], face[j], face[(j + 1) % n]) <= 0.0:
-                    return False
-    return True
+    faces = [_offset(corners, side * (width / 2 + WALL_THICKNESS)) for side in (1.0, -1.0)]
+    return not any(_segment_gap(face[i], face[(i + 1) % n], face[j], face[(j + 1) % n]) <= 0.0
+                   for face in faces for i, j in _legs_apart(n))
 
 
 # -- dead ends, obstacles and the route -----------------------------------------------------------
