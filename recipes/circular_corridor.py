@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from torchrl_explore.control import (
-    Checkpointer, Evaluator, Learner, TrainEnv, TrainState, actor_for, errors_as_exit, finish, make_buffer,
+    Checkpointer, Evaluator, Learner, TrainEnv, TrainState, errors_as_exit, finish, make_buffer,
     make_collector, make_exploration_policy, make_loss, make_optimizer, open_run, perception_net, simulator_seed,
     train_loop,
 )
@@ -42,7 +42,7 @@ def main(argv=None, on_iteration=None):
 
     # Model: the control Q-network on the features (or end to end on the depth), epsilon-greedy.
     cnn = perception_net(run.perception) if config.finetune_perception else None
-    actor = actor_for(config, cnn).to(run.device)
+    actor = run.actor(cnn)
     policy, greedy = make_exploration_policy(actor, config)
 
     # Replay buffer, DQN loss with Algorithm 1's target, optimiser and learning-rate schedule.

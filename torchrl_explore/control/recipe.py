@@ -23,6 +23,7 @@ from . import run_folder
 from .collection import BACKENDS, Scale, WorkerError
 from .config import PRESETS, DQNConfig, preset
 from .metrics import MetricLog, make_logger
+from .network import actor_for
 
 DEFAULT_THREADS = 1
 """Torch threads of a run: 1, because with 2 on a 2-core machine OpenMP's spinning workers
@@ -47,6 +48,8 @@ class Run:
         progress: show a progress bar.
         plots: draw the PNG plots at the end.
         logger: the kind of TorchRL logger ("csv" or "tensorboard").
+        init_policy: the policy file whose control weights a new run starts from
+            (``--init-policy``), or ``None``: fresh weights.
     """
 
     out: Path
@@ -62,6 +65,17 @@ class Run:
     progress: bool = True
     plots: bool = True
     logger: str = "csv"
+    init_policy: Path | None = None
+    _init_payload: dict | None = None
+
+    def actor(self, perception=None):
+        """The run's Q-value actor (:func:`~.network.actor_for` its config, on its device), with
+        ``--init-policy``'s control weights if one was given. ``perception``: the CNN to fine-tune
+        (``finetune_perception``), else ``None``. A resumed run's checkpoint then overwrites them."""
+        actor = actor_for(self.config, perception)
+        if self._init_payload is not None:
+            run_folder.load_control_weights(actor, self._init_payload, self.init_policy)
+        return actor.to(self.device)
 
     @property
     def name(self) -> str:
@@ -108,6 +122,11 @@ def build_parser(world: str, default_preset: str, description: str, **defaults) 
                         help=f"built-in world, world file or 'random'; several: one drawn per episode "
                              f"(default: {world})")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--init-policy", metavar="POLICY",
+                        help="start from this policy's control weights (a policy file or a shipped name, e.g. "
+                             "explorer) instead of fresh ones, to fine-tune it; it needs the run's network and "
+                             "perception CNN. Epsilon, the replay memory and the optimiser start anew "
+                             "(e.g. --set eps_init=0.3 to explore less)")
     parser.add_argument("--device", default="cpu",
                         help="torch device of the networks, the replay buffer, the CNN and the batched backend "
                              "(e.g. cuda)")
@@ -169,6 +188,8 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
                   args.random_pool, args.hard_worlds)
     _check_device(args.device)
     if saved is not None:
+        if args.init_policy:
+            raise ValueError("--init-policy starts a new run; a resumed run continues from its own checkpoint")
         out = Path(args.resume)
         config, seed, perception = DQNConfig(**saved["dqn"]), saved["seed"], saved["perception"]
         if args.iterations is not None:
@@ -198,15 +219,18 @@ def open_run(argv: list[str] | None, *, world: str, default_preset: str, descrip
                          "not --workers N or --ray (whose frames arrive from whichever simulator is ready)")
     if config.mirror_symmetric:
         _check_mirror_symmetric(perception)
+    init_policy, init_payload = (run_folder.read_init_policy(args.init_policy, config, perception)
+                                 if args.init_policy else (None, None))
     # The logger creates the folder: only once every option is known to be good, and before the
     # run folder's files, so that an unavailable logger fails before anything is written.
     logger = make_logger(args.logger, out)
     if not args.resume:
-        run_folder.create(out, config, worlds, seed, perception, layout=scale.to_dict())
+        run_folder.create(out, config, worlds, seed, perception, layout=scale.to_dict(), init_policy=init_policy)
     return Run(out=out, config=config, worlds=worlds, seed=seed,
                perception=str(perception) if perception is not None else None, resumed=bool(args.resume),
                device=args.device, threads=args.threads, scale=scale, log=MetricLog(logger),
-               progress=not args.no_progress, plots=not args.no_plots, logger=args.logger)
+               progress=not args.no_progress, plots=not args.no_plots, logger=args.logger,
+               init_policy=init_policy, _init_payload=init_payload)
 
 
 def _check_mirror_symmetric(perception) -> None:

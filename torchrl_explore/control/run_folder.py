@@ -55,9 +55,11 @@ def read_worlds(out: Path) -> list:
     return [w if w == RANDOM_WORLDS else parse_world(w, source=str(out / "worlds.json")) for w in items]
 
 
-def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception, layout: dict | None = None) -> None:
+def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception, layout: dict | None = None,
+           init_policy=None) -> None:
     """Start a run folder; refuses one that already holds a run (use resume instead). ``layout``:
-    the simulators it started with (backend, workers, envs; a resume may use others)."""
+    the simulators it started with (backend, workers, envs; a resume may use others);
+    ``init_policy``: the policy file whose weights it starts from, if any."""
     if (out / "config.json").exists():
         raise RunFolderError(f"{out} already holds a run; pass --resume {out} to continue it, or another --out")
     out.mkdir(parents=True, exist_ok=True)
@@ -68,6 +70,7 @@ def create(out: Path, config: DQNConfig, worlds: list, seed: int, perception, la
         "seed": seed,
         "perception": str(perception) if perception is not None else None,
         "layout": layout,
+        "init_policy": str(init_policy) if init_policy is not None else None,
         "versions": _versions(),
     }
     write_text(out / "config.json", json.dumps(meta, indent=2))
@@ -171,15 +174,58 @@ def _policy_from_payload(payload: dict, path: Path):
     actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)),
                        mirror_symmetric=bool(payload.get("mirror_symmetric", False)), history=history,
                        state_pool=state_pool)
+    load_control_weights(actor, payload, path)
+    perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
+    meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
+    return perception, actor.eval(), meta
+
+
+def load_control_weights(actor, payload: dict, path: Path) -> None:
+    """Put a policy file's control weights (``payload``, read from ``path``) into ``actor``'s
+    control network, in full precision.
+
+    Raises:
+        RunFolderError: the weights do not fit the network.
+    """
     net: ControlNet = control_net(actor)
     try:
         net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))
     except RuntimeError as e:
         raise RunFolderError(f"{path}: control weights do not fit hidden sizes {payload['hidden']}: "
                              f"{str(e).splitlines()[0][:200]}") from e
-    perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
-    meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
-    return perception, actor.eval(), meta
+
+
+def read_init_policy(path: str | os.PathLike, config: DQNConfig, perception) -> tuple[Path, dict]:
+    """(the file, its payload) of the policy a new run starts from (``--init-policy``), checked
+    to fit the run: the same control network (``hidden``, ``last_action``, ``mirror_symmetric``,
+    ``history``, ``state_pool`` of ``config``) on the same perception weights (``perception``;
+    ``None``: the shipped ones). Features of another CNN would mean nothing to its weights, so a
+    policy of another CNN (or one that fine-tuned its CNN) is refused rather than loaded.
+
+    Raises:
+        FileNotFoundError: neither a file nor the name of a shipped policy.
+        RunFolderError: unreadable, not a policy, or a network or CNN other than the run's; the
+            message names each difference.
+    """
+    path = policy_path(path)
+    payload = read_policy_payload(path)
+    try:
+        found = {"hidden": tuple(payload["hidden"]), "last_action": bool(payload.get("last_action", False)),
+                 "mirror_symmetric": bool(payload.get("mirror_symmetric", False)),
+                 "history": check_history_steps(payload.get("history", ())),
+                 "state_pool": check_pool_kernel(payload.get("state_pool", ()), FEATURE_SHAPE[1:])}
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunFolderError(f"{path}: not a policy this version reads ({e})") from e
+    wanted = {name: getattr(config, name) for name in found}
+    differ = [f"{name} {found[name]} (the run's: {wanted[name]})" for name in found if found[name] != wanted[name]]
+    if differ:
+        raise RunFolderError(f"--init-policy {path}: its control network differs from the run's: {'; '.join(differ)}")
+    own = read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION)["state_dict"]
+    theirs = payload["perception"].get("state_dict", {})
+    if own.keys() != theirs.keys() or any(not torch.equal(own[k], theirs[k]) for k in own):
+        raise RunFolderError(f"--init-policy {path}: it was trained on other perception weights than the run's "
+                             f"({perception or SHIPPED_PERCEPTION}); pass the CNN it was trained on with --perception")
+    return path, payload
 
 
 def read_policy_payload(path: str | os.PathLike) -> dict:
