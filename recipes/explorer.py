@@ -17,6 +17,7 @@ the frames 8, 16 and 24 steps back, 3-step returns, 250,000 frames with a checkp
     python recipes/explorer.py --device cuda --envs 256          # on a GPU
     torchrl-explore evaluate --policy runs/random-explorer-seed0/policy.pt --world random --episodes 5
     torchrl-explore evaluate --policy explorer --world circular_corridor   # the shipped seeds: explorer, explorer-s1, -s2
+    python recipes/explorer.py --init-policy explorer --iterations 100000 --set eps_init=0.3   # fine-tune it
 
 The run folder holds config.json, metrics/ (CSV), checkpoints/, policy.pt and the PNG plots.
 """

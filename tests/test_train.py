@@ -15,6 +15,7 @@ from torchrl_explore.cli import main as cli_main
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.checkpointer import load_tests
 from torchrl_explore.control.config import preset
+from torchrl_explore.control.recipe import load_recipe
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -76,6 +77,38 @@ def test_bad_policy_files_get_clear_errors(tmp_path):
     torch.save({"weights": torch.zeros(2)}, bad)
     with pytest.raises(run_folder.RunFolderError, match="not a torchrl_explore policy"):
         run_folder.load_policy(bad)
+
+
+def test_a_run_started_from_a_policy_starts_from_its_weights(tmp_path, perception):
+    """--init-policy: with a learning rate of 0 the run ends with the policy's weights, not the
+    fresh ones its seed would give; a policy of another network or CNN, or a resume, is refused
+    before any run folder is written."""
+    source = tmp_path / "source"
+    train(preset("paper", **TINY), "straight_corridor", source, seed=1, perception=perception)
+    still = preset("paper", **TINY).replace(lr=0.0)
+    started, fresh = tmp_path / "started", tmp_path / "fresh"
+    train(still, "straight_corridor", started, seed=2, perception=perception, init_policy=source / "policy.pt")
+    train(still, "straight_corridor", fresh, seed=2, perception=perception)
+
+    def control(run):
+        return torch.load(run / "policy.pt", weights_only=True)["control"]
+
+    assert all(torch.equal(control(started)[k], v) for k, v in control(source).items())
+    assert not all(torch.equal(control(fresh)[k], v) for k, v in control(source).items())
+    assert json.loads((started / "config.json").read_text())["init_policy"] == str(source / "policy.pt")
+    assert json.loads((fresh / "config.json").read_text())["init_policy"] is None
+
+    with pytest.raises(run_folder.RunFolderError, match=r"control network differs.*hidden \(16, 8, 8\) \(the run's: "
+                                                        r"\(16, 16, 8\)\)"):
+        train(still.replace(hidden=(16, 16, 8)), "straight_corridor", tmp_path / "wider", perception=perception,
+              init_policy=source / "policy.pt")
+    torch.manual_seed(1)
+    other = save_checkpoint(tmp_path / "other.pt", PerceptionNet())
+    with pytest.raises(run_folder.RunFolderError, match="other perception weights"):
+        train(still, "straight_corridor", tmp_path / "other_cnn", perception=other, init_policy=source / "policy.pt")
+    with pytest.raises(ValueError, match="--init-policy starts a new run"):
+        load_recipe("straight_corridor").main(["--resume", str(started), "--init-policy", str(source / "policy.pt")])
+    assert not (tmp_path / "wider").exists() and not (tmp_path / "other_cnn").exists()
 
 
 def _train_and_die(run, perception, die_at):

@@ -321,10 +321,12 @@ def load_recipe(world: str):
 
 def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perception=None, resume: bool = False,
                iterations: int | None = None, scale: Scale | None = None, logger: str | None = None,
-               on_iteration=None, threads: int = 1, progress: bool = False, recipe: str = "straight_corridor"):
+               on_iteration=None, threads: int = 1, progress: bool = False, recipe: str = "straight_corridor",
+               init_policy=None):
     """Train through a recipe's command line, in this process (what tests and benchmarks call):
     ``config`` is given as ``--set`` overrides of the paper preset and ``world`` as ``--world``;
-    ``resume`` continues ``out`` (``config`` and ``world`` unused). Returns the TrainResult."""
+    ``resume`` continues ``out`` (``config`` and ``world`` unused); ``init_policy`` as
+    ``--init-policy``. Returns the TrainResult."""
     argv = ["--no-plots", "--threads", str(threads)] + ([] if progress else ["--no-progress"])
     if resume:
         argv += ["--resume", str(out)]
@@ -349,6 +351,8 @@ def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perceptio
                      str(scale.updates_per_batch)]
     if logger is not None:
         argv += ["--logger", logger]
+    if init_policy is not None:
+        argv += ["--init-policy", str(init_policy)]
     return load_recipe(recipe).main(argv, on_iteration=on_iteration)
 
 
