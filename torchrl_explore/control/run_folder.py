@@ -163,21 +163,30 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    # Files written before the last-action input (the symmetric network, the history, the pooled
-    # state) have no "last_action" ("mirror_symmetric", "history", "state_pool"): their networks do
-    # not read it (are not symmetric, read the full maps).
-    try:
-        history = check_history_steps(payload.get("history", ()))
-        state_pool = check_pool_kernel(payload.get("state_pool", ()), FEATURE_SHAPE[1:])
-    except ValueError as e:
-        raise RunFolderError(f"{path}: {e}") from e
-    actor = make_actor(tuple(payload["hidden"]), last_action=bool(payload.get("last_action", False)),
-                       mirror_symmetric=bool(payload.get("mirror_symmetric", False)), history=history,
-                       state_pool=state_pool)
+    actor = make_actor(**network_options(payload, path))
     load_control_weights(actor, payload, path)
     perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
     meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
     return perception, actor.eval(), meta
+
+
+def network_options(payload: dict, path: Path) -> dict:
+    """The control network's options a policy file records (``hidden``, ``last_action``,
+    ``mirror_symmetric``, ``history``, ``state_pool``: :func:`~.network.make_actor`'s arguments).
+    Files written before the last-action input (the symmetric network, the history, the pooled
+    state) have no "last_action" ("mirror_symmetric", "history", "state_pool"): their networks do
+    not read it (are not symmetric, read the full maps).
+
+    Raises:
+        RunFolderError: an option this version cannot build, named.
+    """
+    try:
+        return {"hidden": tuple(payload["hidden"]), "last_action": bool(payload.get("last_action", False)),
+                "mirror_symmetric": bool(payload.get("mirror_symmetric", False)),
+                "history": check_history_steps(payload.get("history", ())),
+                "state_pool": check_pool_kernel(payload.get("state_pool", ()), FEATURE_SHAPE[1:])}
+    except (KeyError, TypeError, ValueError) as e:
+        raise RunFolderError(f"{path}: {e}") from e
 
 
 def load_control_weights(actor, payload: dict, path: Path) -> None:
@@ -209,13 +218,7 @@ def read_init_policy(path: str | os.PathLike, config: DQNConfig, perception) -> 
     """
     path = policy_path(path)
     payload = read_policy_payload(path)
-    try:
-        found = {"hidden": tuple(payload["hidden"]), "last_action": bool(payload.get("last_action", False)),
-                 "mirror_symmetric": bool(payload.get("mirror_symmetric", False)),
-                 "history": check_history_steps(payload.get("history", ())),
-                 "state_pool": check_pool_kernel(payload.get("state_pool", ()), FEATURE_SHAPE[1:])}
-    except (KeyError, TypeError, ValueError) as e:
-        raise RunFolderError(f"{path}: not a policy this version reads ({e})") from e
+    found = network_options(payload, path)
     wanted = {name: getattr(config, name) for name in found}
     differ = [f"{name} {found[name]} (the run's: {wanted[name]})" for name in found if found[name] != wanted[name]]
     if differ:
