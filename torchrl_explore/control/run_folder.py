@@ -139,7 +139,7 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
         "control": weights,
         "perception": (checkpoint_payload(tuned, {"finetuned_from": str(perception or SHIPPED_PERCEPTION)})
                        if tuned is not None else
-                       read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION)),
+                       _perception_checkpoint(perception)),
         "world": world,
         "dqn": config.to_dict(),
         "versions": _versions(),
@@ -148,6 +148,11 @@ def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, hal
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return path
+
+
+def _perception_checkpoint(perception) -> dict:
+    """The checkpoint dict of a run's perception CNN (``None``: the shipped weights)."""
+    return read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION)
 
 
 def load_policy(path: str | os.PathLike):
@@ -223,7 +228,7 @@ def read_init_policy(path: str | os.PathLike, config: DQNConfig, perception) -> 
     differ = [f"{name} {found[name]} (the run's: {wanted[name]})" for name in found if found[name] != wanted[name]]
     if differ:
         raise RunFolderError(f"--init-policy {path}: its control network differs from the run's: {'; '.join(differ)}")
-    own = read_checkpoint(perception if perception is not None else SHIPPED_PERCEPTION)["state_dict"]
+    own = _perception_checkpoint(perception)["state_dict"]
     theirs = payload["perception"].get("state_dict", {})
     if own.keys() != theirs.keys() or any(not torch.equal(own[k], theirs[k]) for k in own):
         raise RunFolderError(f"--init-policy {path}: it was trained on other perception weights than the run's "
