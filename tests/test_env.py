@@ -285,14 +285,15 @@ def test_a_share_option_draws_that_kind_of_random_world(share, kind):
     from torchrl_explore.worlds.generate import random_world
 
     env = CorridorEnv("random", **{share: 1.0})
-    for seed in range(2):
+    for seed in range(3):
         env.reset(seed=seed)
         rng = np.random.default_rng(seed)  # what the env drew: the share's draw, then the world
         assert rng.random() < 1.0
         assert env.world.to_dict() == random_world(rng, **kind).to_dict()
     env.close()
-    with pytest.raises(ValueError, match=f"{share} is a share"):
-        CorridorEnv("random", **{share: 1.5})
+    for bad in (1.5, -1):
+        with pytest.raises(ValueError, match=f"{share} is a share"):
+            CorridorEnv("random", **{share: bad})
 
 
 def test_a_list_of_worlds_draws_one_per_episode():
