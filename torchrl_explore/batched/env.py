@@ -11,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..commands import REST
-from ..envs.corridor_env import REACHED_END, EnvConfig
+from ..envs.corridor_env import EnvConfig, route_end_line
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..teleop.expert import ExpertConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
@@ -60,7 +60,7 @@ class BatchedCorridorEnv(EnvBase):
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or the progress
     reward, -50 and ``terminated`` on ``min_depth``, ``wall_contact``, ``obstacle_contact``,
     ``stuck`` and ``no_progress``; ``terminated`` without it on ``reached_end`` (an open route
-    driven to 90%, with ``end_at_route_end``); ``truncated`` at ``max_episode_steps``; starts ``fixed``,
+    driven to 90%, or to ``route_end_margin`` of its end, with ``end_at_route_end``); ``truncated`` at ``max_episode_steps``; starts ``fixed``,
     ``jitter`` or ``route``. A reset tensordict may hold ``start_pose`` (N, 3) to place the
     robots being reset (only those named by ``"_reset"``, or all); given to this env itself (a
     ``TransformedEnv`` passes its base env only the reset keys).
@@ -143,6 +143,8 @@ class BatchedCorridorEnv(EnvBase):
         self.worlds = fixed + pool
         self.world_names = [w.name for w in self.worlds]
         self.packed = pack_worlds(self.worlds, device)
+        self._end_line = torch.tensor([route_end_line(length, self.config.route_end_margin)
+                                       for length in self.packed.route_length.tolist()], device=device)
         # choice i -> its world's index, or -1: a random world of the pool
         it = iter(range(len(fixed)))
         self._choices = torch.tensor([-1 if isinstance(w, str) else next(it) for w in choices], device=device)
@@ -277,12 +279,12 @@ class BatchedCorridorEnv(EnvBase):
         }, batch_size=self.batch_size, device=self.device)
 
     def _reached_end(self) -> torch.Tensor:
-        """Robots on an open route that have driven :data:`REACHED_END` of it (``end_at_route_end``)."""
+        """Robots on an open route past its end line (``end_at_route_end``, ``route_end_margin``)."""
         st = self._state
         if not self.config.end_at_route_end:
             return torch.zeros_like(st["progress"], dtype=torch.bool)
         world = st["world"]
-        return ~self.packed.loop[world] & (st["route_s"] >= REACHED_END * self.packed.route_length[world])
+        return ~self.packed.loop[world] & (st["route_s"] >= self._end_line[world])
 
     def _note_outcomes(self, world: torch.Tensor, crashed: torch.Tensor, done: torch.Tensor) -> None:
         """Record, per world, whether the episode that ended there crashed (any crash among

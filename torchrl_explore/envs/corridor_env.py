@@ -66,6 +66,13 @@ class EnvConfig:
     ends at its end wall by the min-depth rule (-50) like any crash, so nothing in the rewards
     tells driving to the end from turning into the side wall short of it. Off by default (the
     paper's rules)."""
+    route_end_margin: float | None = None
+    """With ``end_at_route_end``: end the episode once the robot is within this many metres of
+    the route's end instead of past :data:`REACHED_END` of its length, and never before that (the
+    goal :func:`~torchrl_explore.control.evaluate` counts). On a long route, 90% of it is metres
+    short of the end wall, so an episode that ends there never shows the last approach to a dead
+    end that a short one (the straight corridor) needs for its goal. None: at
+    :data:`REACHED_END` of the route."""
     open_routes: float = 0.0
     """Share of the random worlds (world ``"random"``) cut into an open route that ends at a wall
     (``worlds generate --open-end``): rings alone have no end, so a policy trained on them turns
@@ -89,6 +96,9 @@ class EnvConfig:
         for name in ("open_routes", "corner_obstacles", "tight_bends"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"EnvConfig.{name} is a share of worlds, from 0 to 1; got {getattr(self, name)!r}")
+        if self.route_end_margin is not None and not self.route_end_margin >= 0:
+            raise ValueError(f"EnvConfig.route_end_margin is metres short of the route's end, >= 0 or None; "
+                             f"got {self.route_end_margin!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -97,6 +107,14 @@ class EnvConfig:
 REACHED_END = 0.9
 """An open (non-loop) route counts as driven to its end from this fraction of its length on: the
 robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
+
+
+def route_end_line(length: float, margin: float | None) -> float:
+    """Where ``end_at_route_end`` ends an open route of ``length`` metres, in arc length: past
+    :data:`REACHED_END` of it, or with ``margin`` (``route_end_margin``), that many metres short of
+    its end but never before :data:`REACHED_END`."""
+    goal = REACHED_END * length
+    return goal if margin is None else max(goal, length - margin)
 
 
 def nearest_reading(depth: np.ndarray) -> float:
@@ -146,7 +164,8 @@ class CorridorEnv(gym.Env):
     robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
     in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
     by default). With ``end_at_route_end``, an open route's episode also ends, without the -50,
-    once the robot is past 90% of the route (``"reached_end"``).
+    once the robot is past 90% of the route, or within ``route_end_margin`` of its end
+    (``"reached_end"``).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
@@ -386,7 +405,7 @@ class CorridorEnv(gym.Env):
 
     def _reached_end(self) -> bool:
         return (self.config.end_at_route_end and not self.world.loop
-                and self._episode.route_s >= REACHED_END * self.route.length)
+                and self._episode.route_s >= route_end_line(self.route.length, self.config.route_end_margin))
 
     def _draw_start(self) -> tuple[float, float, float]:
         c, rng, world = self.config, self.np_random, self.world
