@@ -221,17 +221,21 @@ def test_rules_are_the_pybullet_envs(rules):
         assert out["info", "min_depth"].item() == pytest.approx(info["min_depth"], abs=0.01)
 
 
-@pytest.mark.parametrize("reward", ["paper", "progress"])
-def test_an_open_route_driven_to_its_end_ends_there_without_the_crash_reward(reward):
+@pytest.mark.parametrize("reward, margin", [("paper", None), ("progress", None), ("progress", 0.2)])
+def test_an_open_route_driven_to_its_end_ends_there_without_the_crash_reward(reward, margin):
     """``end_at_route_end``: both backends end the straight corridor's episode where 90% of its
-    route is driven, with the step's own reward; without it, at the end wall with -50."""
-    rows = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward, end_at_route_end=True)
+    route is driven, or with ``route_end_margin`` 0.2 m short of its end (a step further: 90% of
+    its 3.8 m is 0.38 m short), with the step's own reward; without it, at the end wall with -50."""
+    rows = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward, end_at_route_end=True,
+                                  route_end_margin=margin)
     *driving, (last_reward, terminated, _, info, out) = rows
-    assert not any(row[1] or row[2] for row in driving) and len(driving) > 20
+    assert not any(row[1] or row[2] or row[4]["done"].item() for row in driving) and len(driving) > 20
     assert terminated and info["cause"] == "reached_end" and CAUSES[out["info", "cause"].item()] == "reached_end"
     assert out["terminated"].item() and 0 < last_reward == pytest.approx(out["reward"].item(), abs=2e-3)
     length = Route.of(load_world("straight_corridor")).length
-    assert REACHED_END * length <= info["progress"] < REACHED_END * length + 0.2
+    line = REACHED_END * length if margin is None else length - margin
+    assert line > REACHED_END * length or margin is None
+    assert line <= info["progress"] < line + 0.2
     *_, (crash_reward, _, _, crash_info, crash_out) = _replay_pybullet_poses("straight_corridor", 100, seed=0, reward=reward)
     assert crash_info["cause"] == "min_depth" and crash_reward == crash_out["reward"].item() == -50
     assert crash_info["progress"] > info["progress"]

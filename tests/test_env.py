@@ -279,6 +279,13 @@ def test_open_routes_cut_that_share_of_the_random_worlds():
         CorridorEnv("random", open_routes=-0.1)
 
 
+def test_a_negative_route_end_margin_is_refused():
+    """``route_end_margin`` is metres short of the route's end; NaN compares False and is refused too."""
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="route_end_margin is metres short"):
+            CorridorEnv("straight_corridor", end_at_route_end=True, route_end_margin=bad)
+
+
 @pytest.mark.parametrize("share, kind", [("corner_obstacles", {"corner_obstacle": True}), ("tight_bends", {"tight": True})])
 def test_a_share_option_draws_that_kind_of_random_world(share, kind):
     """corner_obstacles: one more obstacle past a corner; tight_bends: a tight ring."""
