@@ -279,11 +279,14 @@ def test_open_routes_cut_that_share_of_the_random_worlds():
         CorridorEnv("random", open_routes=-0.1)
 
 
-def test_a_negative_route_end_margin_is_refused():
-    """``route_end_margin`` is metres short of the route's end; NaN compares False and is refused too."""
+def test_a_negative_route_end_margin_or_one_without_its_end_is_refused():
+    """``route_end_margin`` is metres short of the route's end (NaN compares False and is refused
+    too), and without ``end_at_route_end`` it would change nothing."""
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="route_end_margin is metres short"):
             CorridorEnv("straight_corridor", end_at_route_end=True, route_end_margin=bad)
+    with pytest.raises(ValueError, match="set end_at_route_end=True with it"):
+        CorridorEnv("straight_corridor", route_end_margin=0.3)
 
 
 @pytest.mark.parametrize("share, kind", [("corner_obstacles", {"corner_obstacle": True}), ("tight_bends", {"tight": True})])

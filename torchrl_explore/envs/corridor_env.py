@@ -99,6 +99,9 @@ class EnvConfig:
         if self.route_end_margin is not None and not self.route_end_margin >= 0:
             raise ValueError(f"EnvConfig.route_end_margin is metres short of the route's end, >= 0 or None; "
                              f"got {self.route_end_margin!r}")
+        if self.route_end_margin is not None and not self.end_at_route_end:
+            raise ValueError("EnvConfig.route_end_margin moves the end of end_at_route_end: set end_at_route_end=True "
+                             "with it")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -164,8 +167,8 @@ class CorridorEnv(gym.Env):
     robot moved less than 0.02 m over 4 steps (``"stuck"``); with ``no_progress_steps=K``, K steps
     in a row without 0.25 m of route progress beyond the furthest reached (``"no_progress"``, off
     by default). With ``end_at_route_end``, an open route's episode also ends, without the -50,
-    once the robot is past 90% of the route, or within ``route_end_margin`` of its end
-    (``"reached_end"``).
+    once the robot is past 90% of the route (``"reached_end"``; with ``route_end_margin=M``, once
+    it is M metres short of the route's end, never before 90%).
     Truncation: ``max_episode_steps`` (1000) steps (cause ``"time_limit"``); it bootstraps.
 
     ## Info
