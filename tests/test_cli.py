@@ -66,7 +66,9 @@ def test_worlds_generate_open_end_writes_the_seeds_ring_cut_into_an_open_route(t
     assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3",
                                                      corner_obstacle=True).to_dict()
     assert main(["worlds", "generate", "--seed", "3", "--tight-bends", "--out", str(out)]) == 0
-    assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3", tight=True).to_dict()
+    tight = load_world(out)
+    assert tight.name == "tight_3"  # not random_3: a report of both rings of one seed tells them apart
+    assert tight.to_dict() == random_world(np.random.default_rng(3), name="tight_3", tight=True).to_dict()
 
 
 def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):

@@ -35,7 +35,8 @@ def _worlds_generate(args) -> None:
     from .worlds import save_world
     from .worlds.generate import random_world
 
-    world = random_world(np.random.default_rng(args.seed), name=args.name or f"random_{args.seed}",
+    default_name = f"{'tight' if args.tight_bends else 'random'}_{args.seed}"  # not the usual ring of that seed
+    world = random_world(np.random.default_rng(args.seed), name=args.name or default_name,
                          open_end=args.open_end, corner_obstacle=args.corner_obstacle, tight=args.tight_bends)
     save_world(world, args.out)
     print(f"{world.name}: {world.description}; wrote {args.out}")
@@ -197,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.set_defaults(func=_worlds_show)
     gen = worlds.add_parser("generate", help="write a random ring-corridor world file")
     gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--name", help="the world's name (default random_<seed>)")
+    gen.add_argument("--name", help="the world's name (default random_<seed>, tight_<seed> with --tight-bends)")
     gen.add_argument("--out", required=True, help="world file to write")
     gen.add_argument("--open-end", action="store_true",
                      help="cut the ring into an open route that ends at a wall (the goal: reach its end)")
