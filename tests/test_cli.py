@@ -65,6 +65,9 @@ def test_worlds_generate_open_end_writes_the_seeds_ring_cut_into_an_open_route(t
     assert main(["worlds", "generate", "--seed", "3", "--corner-obstacle", "--out", str(out)]) == 0
     assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3",
                                                      corner_obstacle=True).to_dict()
+    assert main(["worlds", "generate", "--seed", "3", "--obstacle-run", "--out", str(out)]) == 0
+    assert load_world(out).to_dict() == random_world(np.random.default_rng(3), name="random_3",
+                                                     obstacle_run=True).to_dict()
     assert main(["worlds", "generate", "--seed", "3", "--tight-bends", "--out", str(out)]) == 0
     tight = load_world(out)
     assert tight.name == "tight_3"  # not random_3: a report of both rings of one seed tells them apart
@@ -87,6 +90,11 @@ def test_worlds_pool_writes_the_worlds_a_run_trains_on(tmp_path, capsys):
     assert main(["worlds", "pool", "--seed", "3", "--count", "3", "--corner-obstacles", "1", "--out", str(tmp_path / "c")]) == 0
     near = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=3, corner_obstacles=1.0).worlds
     assert [load_world(f).to_dict() for f in sorted((tmp_path / "c").glob("*.json"))] == [w.to_dict() for w in near]
+    assert main(["worlds", "pool", "--seed", "3", "--count", "4", "--obstacle-runs", "1", "--out", str(tmp_path / "s")]) == 0
+    runs = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=4, obstacle_runs=1.0).worlds
+    assert [load_world(f).to_dict() for f in sorted((tmp_path / "s").glob("*.json"))] == [w.to_dict() for w in runs]
+    plain = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=4).worlds
+    assert sum(len(w.obstacles) for w in runs) > sum(len(w.obstacles) for w in plain)
     assert main(["worlds", "pool", "--seed", "3", "--count", "2", "--tight-bends", "1", "--out", str(tmp_path / "t")]) == 0
     bent = BatchedCorridorEnv("random", num_envs=1, seed=3, random_pool=2, tight_bends=1.0).worlds
     assert [load_world(f).to_dict() for f in sorted((tmp_path / "t").glob("*.json"))] == [w.to_dict() for w in bent]

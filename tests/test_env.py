@@ -289,9 +289,11 @@ def test_a_negative_route_end_margin_or_one_without_its_end_is_refused():
         CorridorEnv("straight_corridor", route_end_margin=0.3)
 
 
-@pytest.mark.parametrize("share, kind", [("corner_obstacles", {"corner_obstacle": True}), ("tight_bends", {"tight": True})])
+@pytest.mark.parametrize("share, kind", [("corner_obstacles", {"corner_obstacle": True}), ("tight_bends", {"tight": True}),
+                                         ("obstacle_runs", {"obstacle_run": True})])
 def test_a_share_option_draws_that_kind_of_random_world(share, kind):
-    """corner_obstacles: one more obstacle past a corner; tight_bends: a tight ring."""
+    """corner_obstacles: one more obstacle past a corner; tight_bends: a tight ring; obstacle_runs:
+    a slalom."""
     from torchrl_explore.worlds.generate import random_world
 
     env = CorridorEnv("random", **{share: 1.0})

@@ -18,6 +18,7 @@ from torchrl_explore.worlds.generate import (
     WALL_THICKNESS,
     WIDTH,
     PAST_CORNER,
+    RUN_SPACING,
     SOLID_BETWEEN,
     _corner_reach,
     _segment_gap,
@@ -27,6 +28,7 @@ from torchrl_explore.worlds.generate import (
     random_layout,
     random_world,
     route_clearance,
+    slalom,
     training_pool,
 )
 
@@ -213,6 +215,60 @@ def test_a_pool_with_corner_obstacles_holds_the_same_walls_and_cuts():
         training_pool(4, 2, corner_obstacles=2.0)
 
 
+def _on_leg(layout, leg: int, xy) -> tuple[float, float] | None:
+    """(along, across) of a point in leg ``leg``'s frame, or None where the leg does not hold it."""
+    centre, n = layout.centre, len(layout.centre)
+    a, b = centre[leg], centre[(leg + 1) % n]
+    d = (b - a) / np.linalg.norm(b - a)
+    along, across = np.dot(np.asarray(xy) - a, d), np.dot(np.asarray(xy) - a, [-d[1], d[0]])
+    return (float(along), float(across)) if 0 <= along <= np.linalg.norm(b - a) and abs(across) < layout.width / 2 else None
+
+
+def test_a_slalom_puts_obstacles_in_a_row_on_one_leg_and_the_route_weaves_through_them(drawn):
+    """Two or three more obstacles on one leg (not the start's), RUN_SPACING apart, the first
+    PAST_CORNER past the bend, the route passing them on alternate sides; the walls stay, the
+    route keeps its 0.45 m and reaches every gap in order along the leg."""
+    added = 0
+    for seed, (layout, world) in enumerate(drawn[:40]):
+        run = slalom(layout, np.random.default_rng(seed))
+        if run is layout:
+            continue
+        added += 1
+        new = run.obstacles[len(layout.obstacles):]
+        assert run.obstacles[: len(layout.obstacles)] == layout.obstacles and len(new) in (2, 3)
+        built = build_world(run)
+        assert built.walls == world.walls and route_clearance(built) >= MIN_GAP / 2 - 1e-3, built.description
+        leg = next(i for i in range(len(run.centre)) if _on_leg(run, i, new[0].center))
+        frames = [_on_leg(run, leg, o.center) for o in new]
+        assert leg > 0 and None not in frames
+        along = np.array([f[0] for f in frames])
+        spacing = np.diff(along)
+        assert np.allclose(spacing, spacing[0]) and RUN_SPACING[0] - 1e-6 <= spacing[0] <= RUN_SPACING[1] + 1e-6
+        reach = _corner_reach(run.width, run.turns)
+        assert reach[leg] + PAST_CORNER[0] - 1e-6 <= along[0] <= reach[leg] + PAST_CORNER[1] + 1e-6
+        start = next(j for j, p in enumerate(run.route) if np.array_equal(p, run.centre[leg]))
+        steps = [_on_leg(run, leg, p) for p in run.route[start + 1: start + 1 + 2 * len(new)]]
+        assert None not in steps and np.all(np.diff([s[0] for s in steps]) > 0)  # the gaps, in order along the leg
+        for k in range(len(new)):  # the route passes each obstacle on one side, the next on the other
+            passing = np.sign(steps[2 * k][1] - frames[k][1])
+            assert passing == np.sign(steps[2 * k + 1][1] - frames[k][1])
+            if k:
+                assert passing == -np.sign(steps[2 * k - 2][1] - frames[k - 1][1])
+    assert added >= 20
+    tight_ring = random_layout(np.random.default_rng(0), tight=True)
+    assert slalom(tight_ring, np.random.default_rng(0)) is tight_ring  # no straight part for one
+
+
+def test_a_pool_with_obstacle_runs_holds_the_same_walls_and_cuts():
+    plain, runs = training_pool(4, 40, open_routes=0.25), training_pool(4, 40, open_routes=0.25, obstacle_runs=0.6)
+    more = [len(b.obstacles) - len(a.obstacles) for a, b in zip(plain, runs)]
+    assert [a.walls for a in plain] == [b.walls for b in runs] and set(more) <= {0, 2, 3} and sum(m > 0 for m in more) >= 8
+    assert all(a.obstacles == b.obstacles[: len(a.obstacles)] for a, b in zip(plain, runs))
+    assert training_pool(4, 10, open_routes=0.25, obstacle_runs=0.6) == runs[:10]
+    with pytest.raises(ValueError, match="obstacle_runs is a share"):
+        training_pool(4, 2, obstacle_runs=-0.5)
+
+
 def _walls_cross(world) -> bool:
     """Whether two walls cross or overlap anywhere but where they meet end to end."""
     ends = [(np.asarray(w.start), np.asarray(w.end)) for w in world.walls]
@@ -284,6 +340,12 @@ def test_the_expert_laps_a_world_with_an_obstacle_past_a_corner():
     world = random_world(np.random.default_rng(7), corner_obstacle=True)
     assert len(world.obstacles) == len(random_world(np.random.default_rng(7)).obstacles) + 1
     _expert_lap(world, 7)
+
+
+def test_the_expert_weaves_through_a_slalom():
+    world = random_world(np.random.default_rng(9), obstacles=False, obstacle_run=True)
+    assert len(world.obstacles) >= 2
+    _expert_lap(world, 9)
 
 
 def test_the_expert_drives_an_open_route_to_its_end():

@@ -37,7 +37,8 @@ def _worlds_generate(args) -> None:
 
     default_name = f"{'tight' if args.tight_bends else 'random'}_{args.seed}"  # not the usual ring of that seed
     world = random_world(np.random.default_rng(args.seed), name=args.name or default_name,
-                         open_end=args.open_end, corner_obstacle=args.corner_obstacle, tight=args.tight_bends)
+                         open_end=args.open_end, corner_obstacle=args.corner_obstacle, tight=args.tight_bends,
+                         obstacle_run=args.obstacle_run)
     save_world(world, args.out)
     print(f"{world.name}: {world.description}; wrote {args.out}")
 
@@ -52,7 +53,8 @@ def _worlds_pool(args) -> None:
         raise ValueError(f"worlds pool: --count must be >= 1, got {args.count}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for world in training_pool(args.seed, args.count, args.open_routes, args.corner_obstacles, args.tight_bends):
+    for world in training_pool(args.seed, args.count, args.open_routes, args.corner_obstacles, args.tight_bends,
+                               args.obstacle_runs):
         save_world(world, out / f"pool{args.seed}_{world.name}.json")
     print(f"wrote the first {args.count} worlds of seed {args.seed}'s training pool to {out}/")
 
@@ -204,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="cut the ring into an open route that ends at a wall (the goal: reach its end)")
     gen.add_argument("--corner-obstacle", action="store_true",
                      help="one more obstacle just past a corner, in view as the robot comes round it")
+    gen.add_argument("--obstacle-run", action="store_true",
+                     help="a run of two or three obstacles along a leg, passed on alternate sides (a slalom)")
     gen.add_argument("--tight-bends", action="store_true",
                      help="a tight ring: many corners on short legs, steps whose next corner turns the other way")
     gen.set_defaults(func=_worlds_generate)
@@ -216,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the run's env corner_obstacles: the share of worlds with an obstacle past a corner (default 0)")
     pool.add_argument("--tight-bends", type=float, default=0.0, metavar="SHARE",
                       help="the run's env tight_bends: the share of worlds drawn as tight rings (default 0)")
+    pool.add_argument("--obstacle-runs", type=float, default=0.0, metavar="SHARE",
+                      help="the run's env obstacle_runs: the share of worlds with a run of obstacles (default 0)")
     pool.add_argument("--out", required=True, help="folder to write the world files into")
     pool.set_defaults(func=_worlds_pool)
     mirror = worlds.add_parser("mirror", help="write a world mirrored left-right (its rings driven the other way round)")

@@ -82,7 +82,8 @@ class BatchedCorridorEnv(EnvBase):
     a pool of ``random_pool`` random worlds made with ``worlds/generate.py`` when the env is built
     (seeded by ``seed``, apart from the worlds of ``worlds generate --seed``: those stay unseen;
     a share ``open_routes`` of them open routes that end at a wall, a share ``corner_obstacles``
-    with an obstacle just past a corner, a share ``tight_bends`` tight rings), a new one per episode.
+    with an obstacle just past a corner, a share ``tight_bends`` tight rings, a share
+    ``obstacle_runs`` with a run of obstacles along a leg), a new one per episode.
     ``config`` / keyword :class:`EnvConfig` fields,
     ``camera`` as the pybullet env's. ``robot`` / ``sim`` must be the defaults unless
     ``response`` gives a command-response table measured for them
@@ -137,7 +138,8 @@ class BatchedCorridorEnv(EnvBase):
         if not choices:
             raise ValueError("BatchedCorridorEnv needs at least one world")
         fixed = [w for w in choices if not (isinstance(w, str) and w == RANDOM_WORLDS)]
-        pool = (training_pool(seed, random_pool, config.open_routes, config.corner_obstacles, config.tight_bends)
+        pool = (training_pool(seed, random_pool, config.open_routes, config.corner_obstacles, config.tight_bends,
+                              config.obstacle_runs)
                 if len(fixed) < len(choices) else [])
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.config, self.robot_config, self.camera_config, self.sim_config = config, robot, camera, sim

@@ -85,6 +85,10 @@ class EnvConfig:
     """Share of the random worlds drawn as tight rings (``worlds generate --tight-bends``): many
     corners on short legs, and steps whose second corner turns the other way before it is in view
     (as in a cross-shaped ring), which the usual rings never hold."""
+    obstacle_runs: float = 0.0
+    """Share of the random worlds given a run of two or three obstacles along a leg, 2.2-3 m apart,
+    the route passing them on alternate sides (``worlds generate --obstacle-run``): a slalom, as
+    on the obstacle world's legs, where the generator's own obstacles are never two in a row."""
 
     def __post_init__(self):
         if self.reward not in REWARDS:
@@ -93,7 +97,7 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
-        for name in ("open_routes", "corner_obstacles", "tight_bends"):
+        for name in ("open_routes", "corner_obstacles", "tight_bends", "obstacle_runs"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"EnvConfig.{name} is a share of worlds, from 0 to 1; got {getattr(self, name)!r}")
         if self.route_end_margin is not None and not self.route_end_margin >= 0:
@@ -368,16 +372,17 @@ class CorridorEnv(gym.Env):
     # -- internals -------------------------------------------------------------------------------
     def _random_world(self) -> World:
         """A new random world: a tight ring for a share ``tight_bends`` of them, with an obstacle
-        past a corner for a share ``corner_obstacles`` and cut into an open route for a share
-        ``open_routes`` (no draw for any at 0, so a seed gives the same worlds as before the options
-        existed)."""
+        past a corner for a share ``corner_obstacles``, a run of obstacles for a share
+        ``obstacle_runs`` and cut into an open route for a share ``open_routes`` (no draw for any at
+        0, so a seed gives the same worlds as before the options existed)."""
         rng = self.np_random
 
         def draw(share: float) -> bool:
             return share > 0 and bool(rng.random() < share)
 
         near, cut = draw(self.config.corner_obstacles), draw(self.config.open_routes)
-        return random_world(rng, open_end=cut, corner_obstacle=near, tight=draw(self.config.tight_bends))
+        tight, run = draw(self.config.tight_bends), draw(self.config.obstacle_runs)
+        return random_world(rng, open_end=cut, corner_obstacle=near, tight=tight, obstacle_run=run)
 
     def _set_world(self, world: World) -> None:
         """Build ``world``'s simulation (replacing the current one, unless it is that world)."""

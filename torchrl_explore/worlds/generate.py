@@ -16,6 +16,9 @@ boxes, cylinders):
   policy trained on rings alone takes every wall ahead for a corner and turns before it;
 - on request, one more obstacle just past a corner, in view as the robot comes round it, which
   the slots along the legs never place (their nearest is 3.2 m past a 2.4 m ring's corner);
+- on request, a run of two or three obstacles along one leg, 2.2-3 m apart and on alternate
+  sides, from just past one corner to just short of the next: a slalom, as on the obstacle
+  world's legs, where the slots never put two obstacles in a row;
 - on request, tight bends: up to twelve corners on legs only just long enough for their bends,
   and steps (a corner, then one turning the other way a corridor's width further on) closer
   than two walls and their solid would allow beside each other: a turn that must start before
@@ -66,6 +69,12 @@ PAST_CORNER = (0.5, 1.1)
 """How far past the end of a corner's bend (where the inner wall turns), metres, the obstacle of
 :func:`obstacle_past_corner` stands: 1.8-2.4 m past a 90-degree corner's point in a 2.4 m ring,
 as in the obstacle world, where the slots along the legs never put one."""
+RUN_SPACING = (2.2, 3.0)
+"""Range of the distance, metres, between the obstacles of :func:`slalom` (2.6 m on the
+obstacle world's first leg; a slot's obstacles are never nearer than two slots, 6.4 m)."""
+RUN_DETOUR = 0.7
+"""The :data:`DETOUR` of a :func:`slalom`'s obstacles: shorter, so that the route is back on the
+centre line of no gap before it steps aside for the next (the obstacle world's route does so)."""
 END_SHORT = 0.7
 """An open route ends this far, metres, before its end wall's face: where a robot driving at the
 wall stops (the 0.6 m min-depth rule, the camera 0.1 m ahead of the base's centre), as the
@@ -152,25 +161,31 @@ TIGHT_STREAM = 0x9004
 """Second word of the stream that picks which pool worlds are tight rings, and draws them in
 place of the pool's own ring (which is still drawn, so the other worlds stay as they are)."""
 
+RUN_STREAM = 0x9005
+"""Second word of the stream that picks which pool worlds get an obstacle run, and draws it."""
+
 
 def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstacles: float = 0.0,
-                  tight_bends: float = 0.0) -> list[World]:
+                  tight_bends: float = 0.0, obstacle_runs: float = 0.0) -> list[World]:
     """The first ``count`` worlds of the pool of random worlds that a run seeded ``seed`` trains on
     (the batched backend's ``world="random"``; ``worlds pool`` writes them as files), a share
     ``tight_bends`` of them tight rings (:func:`random_layout` ``tight``), a share ``open_routes``
     cut into open routes (see :func:`open_route`), a share ``corner_obstacles`` with one more
-    obstacle just past a corner (:func:`obstacle_past_corner`).
+    obstacle just past a corner (:func:`obstacle_past_corner`), a share ``obstacle_runs`` with a
+    run of obstacles along a leg (:func:`slalom`).
 
     The pool is drawn in order, so the first ``count`` worlds of a larger pool are these. Driving
     a policy in the worlds it trained on beside unseen ones (``worlds generate``) tells a policy
     that has not learnt to drive from one that does not carry what it learnt to new worlds.
     """
-    shares = (("open_routes", open_routes), ("corner_obstacles", corner_obstacles), ("tight_bends", tight_bends))
+    shares = (("open_routes", open_routes), ("corner_obstacles", corner_obstacles), ("tight_bends", tight_bends),
+              ("obstacle_runs", obstacle_runs))
     for name, share in shares:
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"{name} is a share of the pool's worlds, from 0 to 1; got {share!r}")
     rng, cuts = np.random.default_rng([seed, POOL_STREAM]), np.random.default_rng([seed, OPEN_STREAM])
     near, tight = np.random.default_rng([seed, CORNER_STREAM]), np.random.default_rng([seed, TIGHT_STREAM])
+    runs = np.random.default_rng([seed, RUN_STREAM])
     worlds = []
     for i in range(count):
         layout = random_layout(rng)
@@ -178,6 +193,8 @@ def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstac
             layout = random_layout(tight, tight=True)
         if near.random() < corner_obstacles:
             layout = obstacle_past_corner(layout, near)
+        if runs.random() < obstacle_runs:
+            layout = slalom(layout, runs)
         if cuts.random() < open_routes:
             layout = open_route(layout, cuts)
         worlds.append(build_world(layout, f"random-{i}"))
@@ -186,7 +203,7 @@ def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstac
 
 def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: str = "random",
                  dead_ends: bool | None = None, open_end: bool = False, corner_obstacle: bool = False,
-                 tight: bool = False) -> World:
+                 tight: bool = False, obstacle_run: bool = False) -> World:
     """A random corridor world (see the module docstring for what it holds).
 
     Args:
@@ -197,10 +214,13 @@ def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: 
         open_end: cut the ring into an open route that ends at a wall (:func:`open_route`).
         corner_obstacle: one more obstacle just past a corner (:func:`obstacle_past_corner`).
         tight: a tight ring (:func:`random_layout`).
+        obstacle_run: a run of obstacles along a leg (:func:`slalom`).
     """
     layout = random_layout(rng, obstacles, dead_ends, tight)
     if corner_obstacle:
         layout = obstacle_past_corner(layout, rng)
+    if obstacle_run:
+        layout = slalom(layout, rng)
     return build_world(open_route(layout, rng) if open_end else layout, name)
 
 
@@ -217,22 +237,69 @@ def obstacle_past_corner(layout: Layout, rng: np.random.Generator) -> Layout:
     centre, n, width = layout.centre, len(layout.centre), layout.width
     reach = _corner_reach(width, layout.turns)
     for leg in rng.permutation(np.arange(1, n)):
-        a, b = centre[leg], centre[(leg + 1) % n]
-        length = float(np.linalg.norm(b - a))
-        d = (b - a) / length
-        normal = np.array([-d[1], d[0]])
+        a, length, d, normal = _leg_axes(centre, leg)
         along = reach[leg] + float(rng.uniform(*PAST_CORNER))
         clear_to = along + DETOUR + SOLID_BETWEEN  # nothing else on the leg up to here
         if clear_to > length - reach[(leg + 1) % n] or _leg_holds_something(layout, leg, d, normal, clear_to):
             continue
         obstacle, lateral = _obstacle(rng, width, a + along * d, d, normal)
         gap = [a + max(along - DETOUR, 0.3) * d + lateral * normal, a + (along + DETOUR) * d + lateral * normal]
-        at = next(j for j, p in enumerate(layout.route) if np.array_equal(p, a)) + 1
-        drawn = dataclasses.replace(layout, obstacles=layout.obstacles + (obstacle,),
-                                    route=np.concatenate([layout.route[:at], gap, layout.route[at:]]))
-        if route_clearance(build_world(drawn)) >= MIN_GAP / 2 - 1e-3:
+        drawn = _with_obstacles(layout, leg, (obstacle,), gap)
+        if drawn is not None:
             return drawn
     return layout
+
+
+def slalom(layout: Layout, rng: np.random.Generator) -> Layout:
+    """The layout with a run of two or three obstacles along a random leg (not the start's),
+    :data:`RUN_SPACING` apart (against a wall or in mid-corridor, as the slots' are), the route
+    passing them on alternate sides, the first :data:`PAST_CORNER` past the leg's first bend
+    and the last at least :data:`RUN_DETOUR` short of its second: the route weaves through their
+    gaps, as on the obstacle world's legs, and comes into the next corner off the centre line
+    when the last stands just short of it. The slots never put two obstacles in a row.
+
+    Only on a leg whose straight part holds nothing else; a draw whose route would pass nearer
+    than ``MIN_GAP / 2`` to anything is not kept. The layout comes back unchanged where no leg
+    takes one (a tight ring's legs never do: they have no straight part).
+    """
+    centre, n, width = layout.centre, len(layout.centre), layout.width
+    reach = _corner_reach(width, layout.turns)
+    for leg in rng.permutation(np.arange(1, n)):
+        a, length, d, normal = _leg_axes(centre, leg)
+        first, spacing = reach[leg] + float(rng.uniform(*PAST_CORNER)), float(rng.uniform(*RUN_SPACING))
+        straight_to = length - reach[(leg + 1) % n]
+        count = min(3, int((straight_to - RUN_DETOUR - first) // spacing) + 1)
+        if count < 2 or _leg_holds_something(layout, leg, d, normal, straight_to):
+            continue
+        first_side = float(rng.choice([1.0, -1.0]))
+        obstacles, gaps = [], []
+        for k in range(count):
+            along = first + k * spacing
+            obstacle, lateral = _obstacle(rng, width, a + along * d, d, normal, gap_side=first_side * (-1) ** k)
+            obstacles.append(obstacle)
+            gaps += [a + (along - RUN_DETOUR) * d + lateral * normal, a + (along + RUN_DETOUR) * d + lateral * normal]
+        drawn = _with_obstacles(layout, leg, tuple(obstacles), gaps)
+        if drawn is not None:
+            return drawn
+    return layout
+
+
+def _leg_axes(centre: np.ndarray, leg: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Leg ``leg``'s start corner, length, direction and left normal."""
+    a, b = centre[leg], centre[(leg + 1) % len(centre)]
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    return a, length, d, np.array([-d[1], d[0]])
+
+
+def _with_obstacles(layout: Layout, leg: int, obstacles: tuple[Obstacle, ...], gaps: list) -> Layout | None:
+    """The layout with ``obstacles`` added and the route stepping through ``gaps`` (points along
+    leg ``leg``, in order) after the leg's start corner, or None where that route would pass
+    nearer than ``MIN_GAP / 2`` to anything."""
+    at = next(j for j, p in enumerate(layout.route) if np.array_equal(p, layout.centre[leg])) + 1
+    drawn = dataclasses.replace(layout, obstacles=layout.obstacles + obstacles,
+                                route=np.concatenate([layout.route[:at], gaps, layout.route[at:]]))
+    return drawn if route_clearance(build_world(drawn)) >= MIN_GAP / 2 - 1e-3 else None
 
 
 def _leg_holds_something(layout: Layout, leg: int, d: np.ndarray, normal: np.ndarray, up_to: float) -> bool:
@@ -466,8 +533,11 @@ def _dead_end_axis(centre: np.ndarray, width: float, end: DeadEnd) -> tuple[np.n
     return mouth, mouth + normal * end.depth
 
 
-def _obstacle(rng, width: float, at: np.ndarray, d: np.ndarray, normal: np.ndarray) -> tuple[Obstacle, float]:
-    """An obstacle across the corridor at ``at``, and the route's lateral offset through its free gap."""
+def _obstacle(rng, width: float, at: np.ndarray, d: np.ndarray, normal: np.ndarray,
+              gap_side: float | None = None) -> tuple[Obstacle, float]:
+    """An obstacle across the corridor at ``at``, and the route's lateral offset through its free
+    gap; ``gap_side`` (+1 left, -1 right of ``d``) puts that gap on that side of the obstacle
+    (drawn otherwise, with the same draws, so a layout drawn without it stays as it was)."""
     height = float(rng.uniform(*HEIGHT))
     heading = math.atan2(d[1], d[0])
     if rng.random() < 0.5:
@@ -489,7 +559,10 @@ def _obstacle(rng, width: float, at: np.ndarray, d: np.ndarray, normal: np.ndarr
             shape["size"] = (shape["size"][0] * scale, shape["size"][1] * scale)
         room = 0.02
     side = float(rng.choice([1.0, -1.0]))  # + left of the direction of travel
-    if room >= 0.6 and rng.random() < 1 / 3:  # mid-corridor: the route's gap on ``side``, the other >= 0.3 m
+    mid = room >= 0.6 and rng.random() < 1 / 3
+    if gap_side is not None:
+        side = gap_side if mid else -gap_side
+    if mid:  # mid-corridor: the route's gap on ``side``, the other >= 0.3 m
         gap = float(rng.uniform(MIN_GAP, MIN_GAP + room - 0.3))
         lateral_obstacle = side * (width / 2 - gap - half_across)
         lateral_route = side * (width / 2 - gap / 2)
