@@ -175,34 +175,46 @@ def test_a_pool_with_open_routes_holds_the_same_rings_and_that_share_cut():
         training_pool(4, 2, open_routes=1.5)
 
 
+def _on_leg(layout, leg: int, xy) -> tuple[float, float] | None:
+    """(along, across) of a point in leg ``leg``'s frame, or None where the leg does not hold it."""
+    centre, n = layout.centre, len(layout.centre)
+    a, b = centre[leg], centre[(leg + 1) % n]
+    d = (b - a) / np.linalg.norm(b - a)
+    along, across = np.dot(np.asarray(xy) - a, d), np.dot(np.asarray(xy) - a, [-d[1], d[0]])
+    return (float(along), float(across)) if 0 <= along <= np.linalg.norm(b - a) and abs(across) < layout.width / 2 else None
+
+
+def _added_obstacles(drawn, add) -> list:
+    """(layout, ``add(layout, rng)``) for each drawn layout that ``add`` gave obstacles to, checked to
+    keep the layout's walls and obstacles and the route's 0.45 m."""
+    added = []
+    for seed, (layout, world) in enumerate(drawn):
+        more = add(layout, np.random.default_rng(seed))
+        if more is layout:
+            continue
+        built = build_world(more)
+        assert more.obstacles[: len(layout.obstacles)] == layout.obstacles and len(more.obstacles) > len(layout.obstacles)
+        assert built.walls == world.walls and route_clearance(built) >= MIN_GAP / 2 - 1e-3, built.description
+        added.append((layout, more))
+    return added
+
+
 def test_an_obstacle_past_a_corner_stands_where_the_slots_never_put_one_and_the_route_passes_it(drawn):
     """One more obstacle PAST_CORNER past a corner's bend (not on the start's leg), nearer the
     corner than any slot's obstacle can be; the walls stay, the route keeps its 0.45 m."""
     from torchrl_explore.worlds.generate import SLOT, _corner_reach
 
-    added = 0
-    for seed, (layout, world) in enumerate(drawn[:30]):
-        near = obstacle_past_corner(layout, np.random.default_rng(seed))
-        if near is layout:
-            continue
-        added += 1
-        assert near.obstacles[:-1] == layout.obstacles and len(near.obstacles) == len(layout.obstacles) + 1
-        built = build_world(near)
-        assert built.walls == world.walls and route_clearance(built) >= MIN_GAP / 2 - 1e-3, built.description
-        centre, n = near.centre, len(near.centre)
+    added = _added_obstacles(drawn[:30], obstacle_past_corner)
+    for layout, near in added:
+        assert len(near.obstacles) == len(layout.obstacles) + 1
         reach = _corner_reach(near.width, near.turns)
-        new = np.asarray(near.obstacles[-1].center)
-        for leg in range(1, n):  # the leg it stands on: the one whose frame holds it
-            a, b = centre[leg], centre[(leg + 1) % n]
-            d = (b - a) / np.linalg.norm(b - a)
-            along, across = np.dot(new - a, d), np.dot(new - a, [-d[1], d[0]])
-            if 0 <= along <= np.linalg.norm(b - a) and abs(across) < near.width / 2:
-                break
-        else:
-            raise AssertionError(f"the new obstacle is on no leg but the first: {built.description}")
+        new = near.obstacles[-1].center
+        leg = next((i for i in range(1, len(near.centre)) if _on_leg(near, i, new)), None)  # the leg it stands on
+        assert leg is not None, f"the new obstacle is on no leg but the first: {build_world(near).description}"
+        along = _on_leg(near, leg, new)[0]
         assert reach[leg] + PAST_CORNER[0] - 1e-6 <= along <= reach[leg] + PAST_CORNER[1] + 1e-6
         assert along < reach[leg] + 0.3 + SLOT / 2  # a slot's obstacle stands at least this far
-    assert added >= 25
+    assert len(added) >= 25
 
 
 def test_a_pool_with_corner_obstacles_holds_the_same_walls_and_cuts():
@@ -215,29 +227,14 @@ def test_a_pool_with_corner_obstacles_holds_the_same_walls_and_cuts():
         training_pool(4, 2, corner_obstacles=2.0)
 
 
-def _on_leg(layout, leg: int, xy) -> tuple[float, float] | None:
-    """(along, across) of a point in leg ``leg``'s frame, or None where the leg does not hold it."""
-    centre, n = layout.centre, len(layout.centre)
-    a, b = centre[leg], centre[(leg + 1) % n]
-    d = (b - a) / np.linalg.norm(b - a)
-    along, across = np.dot(np.asarray(xy) - a, d), np.dot(np.asarray(xy) - a, [-d[1], d[0]])
-    return (float(along), float(across)) if 0 <= along <= np.linalg.norm(b - a) and abs(across) < layout.width / 2 else None
-
-
 def test_a_slalom_puts_obstacles_in_a_row_on_one_leg_and_the_route_weaves_through_them(drawn):
     """Two or three more obstacles on one leg (not the start's), RUN_SPACING apart, the first
     PAST_CORNER past the bend, the route passing them on alternate sides; the walls stay, the
     route keeps its 0.45 m and reaches every gap in order along the leg."""
-    added = 0
-    for seed, (layout, world) in enumerate(drawn[:40]):
-        run = slalom(layout, np.random.default_rng(seed))
-        if run is layout:
-            continue
-        added += 1
+    added = _added_obstacles(drawn[:40], slalom)
+    for layout, run in added:
         new = run.obstacles[len(layout.obstacles):]
-        assert run.obstacles[: len(layout.obstacles)] == layout.obstacles and len(new) in (2, 3)
-        built = build_world(run)
-        assert built.walls == world.walls and route_clearance(built) >= MIN_GAP / 2 - 1e-3, built.description
+        assert len(new) in (2, 3)
         leg = next(i for i in range(len(run.centre)) if _on_leg(run, i, new[0].center))
         frames = [_on_leg(run, leg, o.center) for o in new]
         assert leg > 0 and None not in frames
@@ -254,7 +251,7 @@ def test_a_slalom_puts_obstacles_in_a_row_on_one_leg_and_the_route_weaves_throug
             assert passing == np.sign(steps[2 * k + 1][1] - frames[k][1])
             if k:
                 assert passing == -np.sign(steps[2 * k - 2][1] - frames[k - 1][1])
-    assert added >= 20
+    assert len(added) >= 20
     tight_ring = random_layout(np.random.default_rng(0), tight=True)
     assert slalom(tight_ring, np.random.default_rng(0)) is tight_ring  # no straight part for one
 
