@@ -262,6 +262,10 @@ def test_a_pool_with_obstacle_runs_holds_the_same_walls_and_cuts():
     assert [a.walls for a in plain] == [b.walls for b in runs] and set(more) <= {0, 2, 3} and sum(m > 0 for m in more) >= 8
     assert all(a.obstacles == b.obstacles[: len(a.obstacles)] for a, b in zip(plain, runs))
     assert training_pool(4, 10, open_routes=0.25, obstacle_runs=0.6) == runs[:10]
+    # On an open route the slalom keeps off the leg the route ends on, where the cut knows nothing of it.
+    cut, both = training_pool(0, 60, open_routes=1.0), training_pool(0, 60, open_routes=1.0, obstacle_runs=1.0)
+    assert sum(len(b.obstacles) > len(a.obstacles) for a, b in zip(cut, both)) >= 10
+    assert all(route_clearance(w) >= MIN_GAP / 2 - 1e-3 for w in both)
     with pytest.raises(ValueError, match="obstacle_runs is a share"):
         training_pool(4, 2, obstacle_runs=-0.5)
 

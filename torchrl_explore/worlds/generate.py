@@ -193,10 +193,10 @@ def training_pool(seed: int, count: int, open_routes: float = 0.0, corner_obstac
             layout = random_layout(tight, tight=True)
         if near.random() < corner_obstacles:
             layout = obstacle_past_corner(layout, near)
-        if runs.random() < obstacle_runs:
-            layout = slalom(layout, runs)
         if cuts.random() < open_routes:
             layout = open_route(layout, cuts)
+        if runs.random() < obstacle_runs:  # after the cut, which knows nothing of a slalom's detours
+            layout = slalom(layout, runs)
         worlds.append(build_world(layout, f"random-{i}"))
     return worlds
 
@@ -219,9 +219,11 @@ def random_world(rng: np.random.Generator, obstacles: bool | None = None, name: 
     layout = random_layout(rng, obstacles, dead_ends, tight)
     if corner_obstacle:
         layout = obstacle_past_corner(layout, rng)
-    if obstacle_run:
+    if open_end:
+        layout = open_route(layout, rng)
+    if obstacle_run:  # after the cut, which knows nothing of a slalom's detours
         layout = slalom(layout, rng)
-    return build_world(open_route(layout, rng) if open_end else layout, name)
+    return build_world(layout, name)
 
 
 def obstacle_past_corner(layout: Layout, rng: np.random.Generator) -> Layout:
@@ -258,7 +260,8 @@ def slalom(layout: Layout, rng: np.random.Generator) -> Layout:
     gaps, as on the obstacle world's legs, and comes into the next corner off the centre line
     when the last stands just short of it. The slots never put two obstacles in a row.
 
-    Only on a leg whose straight part holds nothing else; a draw whose route would pass nearer
+    Only on a leg whose straight part holds nothing else, and on an open route only on a leg it
+    drives to its end (not the one it ends on); a draw whose route would pass nearer
     than ``MIN_GAP / 2`` to anything is not kept. The layout comes back unchanged where no leg
     takes one (a tight ring's legs never do: they have no straight part).
     """
@@ -266,6 +269,8 @@ def slalom(layout: Layout, rng: np.random.Generator) -> Layout:
     reach = _corner_reach(width, layout.turns)
     for leg in rng.permutation(np.arange(1, n)):
         a, length, d, normal = _leg_axes(centre, leg)
+        if layout.cut is not None and not _route_drives(layout, leg):
+            continue
         first, spacing = reach[leg] + float(rng.uniform(*PAST_CORNER)), float(rng.uniform(*RUN_SPACING))
         straight_to = length - reach[(leg + 1) % n]
         count = min(3, int((straight_to - RUN_DETOUR - first) // spacing) + 1)
@@ -282,6 +287,14 @@ def slalom(layout: Layout, rng: np.random.Generator) -> Layout:
         if drawn is not None:
             return drawn
     return layout
+
+
+def _route_drives(layout: Layout, leg: int) -> bool:
+    """Whether the route holds leg ``leg``'s start corner and, after it, its end corner: the whole
+    leg (on an open route, a leg before the one the route ends on)."""
+    a, b = layout.centre[leg], layout.centre[(leg + 1) % len(layout.centre)]
+    starts = [j for j, p in enumerate(layout.route) if np.array_equal(p, a)]
+    return bool(starts) and any(np.array_equal(p, b) for p in layout.route[starts[0] + 1:])
 
 
 def _leg_axes(centre: np.ndarray, leg: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
