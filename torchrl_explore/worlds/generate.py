@@ -293,8 +293,13 @@ def _route_drives(layout: Layout, leg: int) -> bool:
     """Whether the route holds leg ``leg``'s start corner and, after it, its end corner: the whole
     leg (on an open route, a leg before the one the route ends on)."""
     a, b = layout.centre[leg], layout.centre[(leg + 1) % len(layout.centre)]
-    starts = [j for j, p in enumerate(layout.route) if np.array_equal(p, a)]
-    return bool(starts) and any(np.array_equal(p, b) for p in layout.route[starts[0] + 1:])
+    start = _route_index(layout.route, a)
+    return start is not None and _route_index(layout.route, b, start + 1) is not None
+
+
+def _route_index(route: np.ndarray, point: np.ndarray, start: int = 0) -> int | None:
+    """Index of the first point of ``route`` from ``start`` on that is ``point`` (a corner), or None."""
+    return next((j for j in range(start, len(route)) if np.array_equal(route[j], point)), None)
 
 
 def _leg_axes(centre: np.ndarray, leg: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
@@ -309,7 +314,7 @@ def _with_obstacles(layout: Layout, leg: int, obstacles: tuple[Obstacle, ...], g
     """The layout with ``obstacles`` added and the route stepping through ``gaps`` (points along
     leg ``leg``, in order) after the leg's start corner, or None where that route would pass
     nearer than ``MIN_GAP / 2`` to anything."""
-    at = next(j for j, p in enumerate(layout.route) if np.array_equal(p, layout.centre[leg])) + 1
+    at = _route_index(layout.route, layout.centre[leg]) + 1
     drawn = dataclasses.replace(layout, obstacles=layout.obstacles + obstacles,
                                 route=np.concatenate([layout.route[:at], gaps, layout.route[at:]]))
     return drawn if route_clearance(build_world(drawn)) >= MIN_GAP / 2 - 1e-3 else None
@@ -348,13 +353,11 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     """
     centre, n = layout.centre, len(layout.centre)
     leg = int(rng.integers(0, n))
-    a, b = centre[leg], centre[(leg + 1) % n]
-    length = float(np.linalg.norm(b - a))
-    d = (b - a) / length
+    a, length, d, normal = _leg_axes(centre, leg)
     at = a + (length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1) * d
-    half = np.array([-d[1], d[0]]) * (layout.width / 2 + WALL_THICKNESS)
+    half = normal * (layout.width / 2 + WALL_THICKNESS)
     # the route up to the next corner (it holds every corner as it is, then the leg's detours)
-    stop = next(j for j, p in enumerate(layout.route) if np.array_equal(p, b)) if leg < n - 1 else len(layout.route)
+    stop = _route_index(layout.route, centre[(leg + 1) % n]) if leg < n - 1 else len(layout.route)
     end = at - (WALL_THICKNESS / 2 + END_SHORT) * d
     route = np.concatenate([layout.route[:stop], end[None]])
     return dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
@@ -493,10 +496,7 @@ def _features(rng, centre: np.ndarray, width: float, obstacles: bool, dead_ends:
     obs: list[Obstacle] = []
     route: list[np.ndarray] = []
     for i in range(n):
-        a, b = centre[i], centre[(i + 1) % n]
-        length = float(np.linalg.norm(b - a))
-        d = (b - a) / length
-        normal = np.array([-d[1], d[0]])
+        a, length, d, normal = _leg_axes(centre, i)
         route.append(a)
         straight_from, straight_to = reach[i] + 0.3, length - reach[(i + 1) % n] - 0.3
         slots = int((straight_to - straight_from) // SLOT)
