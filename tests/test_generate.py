@@ -163,6 +163,23 @@ def test_an_open_route_ends_before_a_wall_across_the_corridor_and_keeps_its_pass
     assert first_leg == {True, False}  # ends on the first leg (a straight dead end) and on later ones
 
 
+@pytest.mark.parametrize("kind", ["tight", "corner_obstacle"])
+def test_an_open_route_ends_past_its_last_step_aside_and_keeps_clear_of_everything(kind):
+    """Where the drawn leg cannot take the cut (a tight ring's leg shorter than its corners'
+    reach, an obstacle just past a corner near a short leg's end), another leg is cut: the route
+    never turns back to its end, nor passes within MIN_GAP / 2 of anything."""
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        layout = random_layout(rng, tight=kind == "tight")
+        if kind == "corner_obstacle":
+            layout = obstacle_past_corner(layout, rng)
+        cut = open_route(layout, rng)
+        assert cut.cut is not None, seed
+        d = (cut.cut[1] - cut.cut[0])[::-1] * [1, -1] / np.linalg.norm(cut.cut[1] - cut.cut[0])  # along the leg
+        assert np.dot(cut.route[-1] - cut.route[-2], d) > 0, seed
+        assert route_clearance(build_world(cut)) >= MIN_GAP / 2 - 1e-3, seed
+
+
 def test_a_pool_with_open_routes_holds_the_same_rings_and_that_share_cut():
     rings, mixed = training_pool(4, 60), training_pool(4, 60, open_routes=0.25)
     cut = [not w.loop for w in mixed]

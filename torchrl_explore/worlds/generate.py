@@ -347,20 +347,38 @@ def open_route(layout: Layout, rng: np.random.Generator) -> Layout:
     the start's, a straight dead end like the straight corridor; on a later one, after corners).
 
     The wall stands where the leg's straight part ends, before the inner wall turns into the
-    corner and past the last obstacle, detour or dead-end opening (they keep to the straight
-    part's slots), so the corridor's walls close round it on both sides. The route runs to
-    :data:`END_SHORT` before the wall's face.
+    corner, so the corridor's walls close round it on both sides. The route runs to
+    :data:`END_SHORT` before the wall's face. A leg is cut only where that end lies past
+    everything the route does on the leg (its steps aside round obstacles: an obstacle just past
+    a corner can stand near the end of a short leg, and a tight ring's leg can be shorter than its
+    corners' reach) and the cut route keeps ``MIN_GAP / 2`` from everything; where the drawn leg
+    does not take the cut, the next one that does is cut. The layout comes back unchanged where no
+    leg takes one.
     """
+    drawn = int(rng.integers(0, len(layout.centre)))
+    for k in range(len(layout.centre)):
+        cut = _cut_leg(layout, (drawn + k) % len(layout.centre))
+        if cut is not None:
+            return cut
+    return layout
+
+
+def _cut_leg(layout: Layout, leg: int) -> Layout | None:
+    """The layout cut at the end of leg ``leg``'s straight part (:func:`open_route`), or None where
+    the route's end would not lie past its last point on the leg or would pass too near anything."""
     centre, n = layout.centre, len(layout.centre)
-    leg = int(rng.integers(0, n))
     a, length, d, normal = _leg_axes(centre, leg)
-    at = a + (length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1) * d
+    along = length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1
+    at = a + along * d
     half = normal * (layout.width / 2 + WALL_THICKNESS)
     # the route up to the next corner (it holds every corner as it is, then the leg's detours)
     stop = _route_index(layout.route, centre[(leg + 1) % n]) if leg < n - 1 else len(layout.route)
     end = at - (WALL_THICKNESS / 2 + END_SHORT) * d
+    if float(np.dot(end - layout.route[stop - 1], d)) <= 0.0:
+        return None
     route = np.concatenate([layout.route[:stop], end[None]])
-    return dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
+    cut = dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
+    return cut if route_clearance(build_world(cut)) >= MIN_GAP / 2 - 1e-3 else None
 
 
 def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
