@@ -317,7 +317,7 @@ def _with_obstacles(layout: Layout, leg: int, obstacles: tuple[Obstacle, ...], g
     at = _route_index(layout.route, layout.centre[leg]) + 1
     drawn = dataclasses.replace(layout, obstacles=layout.obstacles + obstacles,
                                 route=np.concatenate([layout.route[:at], gaps, layout.route[at:]]))
-    return drawn if route_clearance(build_world(drawn)) >= MIN_GAP / 2 - 1e-3 else None
+    return drawn if _keeps_clear(drawn) else None
 
 
 def _leg_holds_something(layout: Layout, leg: int, d: np.ndarray, normal: np.ndarray, up_to: float) -> bool:
@@ -332,6 +332,12 @@ def _leg_holds_something(layout: Layout, leg: int, d: np.ndarray, normal: np.nda
     return (any(e.leg == leg and e.along - e.width / 2 < up_to for e in layout.dead_ends)
             or any(on_leg(o.center) for o in layout.obstacles)
             or any(on_leg(p) and not np.array_equal(p, a) for p in layout.route))
+
+
+def _keeps_clear(layout: Layout) -> bool:
+    """Whether the layout's route keeps ``MIN_GAP / 2`` from every wall and obstacle (on the
+    built world: what a drawn obstacle or cut is kept by)."""
+    return route_clearance(build_world(layout)) >= MIN_GAP / 2 - 1e-3
 
 
 def route_clearance(world: World, step: float = 0.05) -> float:
@@ -368,8 +374,7 @@ def _cut_leg(layout: Layout, leg: int) -> Layout | None:
     the route's end would not lie past its last point on the leg or would pass too near anything."""
     centre, n = layout.centre, len(layout.centre)
     a, length, d, normal = _leg_axes(centre, leg)
-    along = length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1
-    at = a + along * d
+    at = a + (length - _corner_reach(layout.width, layout.turns[(leg + 1) % n]) - 0.1) * d
     half = normal * (layout.width / 2 + WALL_THICKNESS)
     # the route up to the next corner (it holds every corner as it is, then the leg's detours)
     stop = _route_index(layout.route, centre[(leg + 1) % n]) if leg < n - 1 else len(layout.route)
@@ -378,7 +383,7 @@ def _cut_leg(layout: Layout, leg: int) -> Layout | None:
         return None
     route = np.concatenate([layout.route[:stop], end[None]])
     cut = dataclasses.replace(layout, route=route, cut=np.stack([at - half, at + half]))
-    return cut if route_clearance(build_world(cut)) >= MIN_GAP / 2 - 1e-3 else None
+    return cut if _keeps_clear(cut) else None
 
 
 def random_layout(rng: np.random.Generator, obstacles: bool | None = None,
