@@ -140,6 +140,12 @@ def test_dead_ends_open_off_the_ring_and_end_in_a_wall(drawn):
     assert ends >= 10
 
 
+def _along_cut_leg(cut) -> np.ndarray:
+    """Unit direction of the leg an open route ends on: the cut wall's normal, pointing into it."""
+    across = cut.cut[1] - cut.cut[0]
+    return np.array([across[1], -across[0]]) / np.linalg.norm(across)
+
+
 def test_an_open_route_ends_before_a_wall_across_the_corridor_and_keeps_its_passages_free(drawn):
     """Cut where a leg's straight part ends: a wall stands END_SHORT past the route's end across
     the whole corridor, the route starts at the start pose, and every passage on it stays free."""
@@ -152,7 +158,7 @@ def test_an_open_route_ends_before_a_wall_across_the_corridor_and_keeps_its_pass
         route = Route.of(world)
         assert not world.loop and route.length < Route.of(build_world(layout)).length
         assert route.point_at(0.0)[:2] == pytest.approx(world.start_poses[0][:2])
-        d = (cut.cut[1] - cut.cut[0])[::-1] * [1, -1] / np.linalg.norm(cut.cut[1] - cut.cut[0])  # along the leg
+        d = _along_cut_leg(cut)
         end = np.array(route.point_at(route.length)[:2])
         assert clearance(world, end + (END_SHORT + 0.5 * WALL_THICKNESS) * d) < 0, world.description  # in the wall
         assert clearance(world, end) == pytest.approx(min(END_SHORT, layout.width / 2), abs=0.01)
@@ -175,7 +181,7 @@ def test_an_open_route_ends_past_its_last_step_aside_and_keeps_clear_of_everythi
             layout = obstacle_past_corner(layout, rng)
         cut = open_route(layout, rng)
         assert cut.cut is not None, seed
-        d = (cut.cut[1] - cut.cut[0])[::-1] * [1, -1] / np.linalg.norm(cut.cut[1] - cut.cut[0])  # along the leg
+        d = _along_cut_leg(cut)
         assert np.dot(cut.route[-1] - cut.route[-2], d) > 0, seed
         assert route_clearance(build_world(cut)) >= MIN_GAP / 2 - 1e-3, seed
 
