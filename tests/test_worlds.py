@@ -147,6 +147,17 @@ def test_route_projection_progress_and_wrap():
     assert math.isclose(Route.of(load_world("circular_corridor")).length, 16.4)
 
 
+def test_progress_jumps_ahead_inside_a_bend_and_stands_still_outside_it():
+    """What the progress reward pays at a bend (EnvConfig.reward): the nearest route point leaps by
+    twice the robot's distance inside the corner as it crosses the bisector, and stays at the corner
+    while the robot drives round outside it."""
+    route = Route([[0, 0], [4, 0], [4, 4]], loop=False)  # a left-hand bend at (4, 0)
+    before, after = route.project((3.7 - 1e-6, 0.3)).s, route.project((3.7 + 1e-6, 0.3)).s
+    assert before == pytest.approx(3.7) and after == pytest.approx(4.3)
+    outside = [route.project(xy).s for xy in ((4.2, -0.3), (4.3, -0.2), (4.3, 0.0))]
+    assert outside == pytest.approx([4.0, 4.0, 4.0])
+
+
 def test_mirror_world_shows_the_robot_the_flip_of_every_frame_and_turns_its_rings_round():
     """The mirror image of a clockwise ring is counter-clockwise, mirroring twice gives the world
     back, and a robot placed at the mirrored pose sees the left-right flip of the original frame."""

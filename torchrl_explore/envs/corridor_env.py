@@ -32,7 +32,9 @@ class EnvConfig:
     """"paper": ``step_reward`` for every move (Table 2). "progress": ``step_reward`` times the
     step's progress along the route over a straight step's length (1 for a full step along the
     corridor, about 0 for a turn across it, negative backwards): it pays for exploring, not for
-    circling in place (the paper's future work)."""
+    circling in place (the paper's future work). Progress is that of the robot's nearest route
+    point, which at a bend jumps ahead inside it and stands still outside it: a whole bend pays
+    every line the same, but the inner one in fewer steps and in one burst (single steps of up to 7)."""
     min_depth: float = 0.6
     """An episode ends when the nearest depth reading drops below this, metres (paper: 0.6 m)."""
     stuck_steps: int = 4
