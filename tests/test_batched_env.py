@@ -205,6 +205,7 @@ def _replay_pybullet_poses(world, steps: int, seed: int, options=None, **rules):
     {"reward": "paper", "max_episode_steps": 60},
     {"reward": "progress", "start": "route", "no_progress_steps": 12, "max_episode_steps": 200,
      "end_at_route_end": True},  # a loop has no end: the option changes nothing there
+    {"reward": "bounded_progress", "start": "route", "max_episode_steps": 120},
 ])
 def test_rules_are_the_pybullet_envs(rules):
     """Given the pybullet robot's poses, the batched env's rewards, ends and info are the pybullet env's."""

@@ -251,6 +251,23 @@ def test_progress_reward_pays_for_route_progress_only():
         CorridorEnv("circular_corridor", reward="distance")
 
 
+def test_bounded_progress_reward_is_the_progress_reward_clipped_at_one_step():
+    """The expert's centre line pays bursts of several steps at the ring's bends under the
+    progress reward; the bounded one pays the same steps, each cut to one straight step's pay."""
+    rewards = {}
+    for reward in ("progress", "bounded_progress"):
+        env = CorridorEnv("circular_corridor", reward=reward, max_episode_steps=120)
+        _, info = env.reset(seed=0)
+        expert, rewards[reward] = Expert(env.world), []
+        for _ in range(120):
+            _, r, terminated, truncated, info = env.step(expert.act(info["pose"]))
+            rewards[reward].append(r)
+            assert not terminated
+        env.close()
+    assert max(rewards["progress"]) > 2 and max(rewards["bounded_progress"]) == pytest.approx(1.0)
+    assert rewards["bounded_progress"] == pytest.approx([min(max(r, -1.0), 1.0) for r in rewards["progress"]])
+
+
 def test_random_worlds_change_every_episode_and_the_expert_gets_round():
     env = CorridorEnv("random", max_episode_steps=200)
     names = set()

@@ -269,10 +269,13 @@ class BatchedCorridorEnv(EnvBase):
         crashed = terminated & (cause != ROUTE_END)
         truncated = ~terminated & (st["steps"] >= c.max_episode_steps)
         st["cause"] = torch.where(truncated, TIME_LIMIT, cause)
-        if c.reward == "progress":
-            step_reward = c.step_reward * step_progress / (r.linear_speed * self.sim_config.control_period)
-        else:
+        if c.reward == "paper":
             step_reward = torch.full_like(min_depth, c.step_reward)
+        else:
+            steps_of_progress = step_progress / (r.linear_speed * self.sim_config.control_period)
+            if c.reward == "bounded_progress":
+                steps_of_progress = steps_of_progress.clamp(-1.0, 1.0)
+            step_reward = c.step_reward * steps_of_progress
         reward = torch.where(crashed, c.crash_reward, step_reward)
         if self.hard_worlds > 0:
             self._note_outcomes(world, crashed, terminated | truncated)

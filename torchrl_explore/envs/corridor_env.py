@@ -17,7 +17,7 @@ from ..worlds import RANDOM_WORLDS, Route, World, clearance, parse_world, world_
 from ..worlds.generate import random_world
 
 START_MODES = ("fixed", "jitter", "route")
-REWARDS = ("paper", "progress")
+REWARDS = ("paper", "progress", "bounded_progress")
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,10 @@ class EnvConfig:
     corridor, about 0 for a turn across it, negative backwards): it pays for exploring, not for
     circling in place (the paper's future work). Progress is that of the robot's nearest route
     point, which at a bend jumps ahead inside it and stands still outside it: a whole bend pays
-    every line the same, but the inner one in fewer steps and in one burst (single steps of up to 7)."""
+    every line the same, but the inner one in fewer steps and in one burst (single steps of up to 7).
+    "bounded_progress": the progress reward with each step's progress clipped to one straight
+    step either way, so that no step pays more than a move along a straight corridor: the burst
+    is cut to one step's pay, and cutting inside a bend pays less than driving round it."""
     min_depth: float = 0.6
     """An episode ends when the nearest depth reading drops below this, metres (paper: 0.6 m)."""
     stuck_steps: int = 4
@@ -158,7 +161,8 @@ class CorridorEnv(gym.Env):
     ## Rewards
     +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
     (paper, Table 2), or by making no progress (``no_progress_steps``). ``reward="progress"`` pays the step's progress along the route instead
-    (1 for a full straight step along it), keeping the -50.
+    (1 for a full straight step along it), keeping the -50; ``reward="bounded_progress"`` the same,
+    each step's pay clipped to at most one straight step's either way.
 
     ## Starting State
     ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
@@ -309,10 +313,13 @@ class CorridorEnv(gym.Env):
             cause = "time_limit"
         if crashed:
             reward = self.config.crash_reward
-        elif self.config.reward == "progress":
-            reward = self.config.step_reward * advance / (r.linear_speed * self.sim.sim_config.control_period)
-        else:
+        elif self.config.reward == "paper":
             reward = self.config.step_reward
+        else:
+            steps_of_progress = advance / (r.linear_speed * self.sim.sim_config.control_period)
+            if self.config.reward == "bounded_progress":
+                steps_of_progress = min(max(steps_of_progress, -1.0), 1.0)
+            reward = self.config.step_reward * steps_of_progress
         return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
 
     def render(self):
