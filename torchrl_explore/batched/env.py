@@ -57,8 +57,8 @@ class BatchedCorridorEnv(EnvBase):
     | ("info", "expert") | (N,)          | int64       | with ``expert=True``: the expert's command     |
 
     ## Rewards, Starting State, Episode End
-    As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or the progress
-    reward, -50 and ``terminated`` on ``min_depth``, ``wall_contact``, ``obstacle_contact``,
+    As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or a progress
+    reward (``progress``, ``bounded_progress``), -50 and ``terminated`` on ``min_depth``, ``wall_contact``, ``obstacle_contact``,
     ``stuck`` and ``no_progress``; ``terminated`` without it on ``reached_end`` (an open route
     driven to 90%, or to ``route_end_margin`` short of its end, with ``end_at_route_end``);
     ``truncated`` at ``max_episode_steps``; starts ``fixed``, ``jitter`` or ``route``. A reset
