@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -107,8 +108,6 @@ def test_a_policy_trained_on_a_world_file_needs_the_world_named(tmp_path, seed_p
 
 
 def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, tmp_path):
-    import numpy as np
-
     from torchrl_explore.control.evaluation import GreedyPolicy
 
     src = tmp_path / "full.pt"
@@ -126,6 +125,47 @@ def test_export_policy_halves_the_weights_and_keeps_the_actions(seed_policies, t
     assert [full(f) for f in frames] == [half(f) for f in frames]
     assert cli_main(["export-policy", str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_export_policy_of_several_files_is_one_ensemble_of_their_networks(seed_policies, tmp_path):
+    """``export-policy A B OUT`` writes one policy whose Q-values are the mean of A's and B's, an
+    ensemble in it gives each of its networks, and members that differ or an ensemble as a run's
+    start are refused by name, writing nothing."""
+    from conftest import last_action_policy
+
+    from torchrl_explore.control.network import actor_input
+
+    pair, triple = tmp_path / "pair.pt", tmp_path / "triple.pt"
+    assert cli_main(["export-policy", *map(str, seed_policies), str(pair)]) == 0
+    assert cli_main(["export-policy", str(pair), str(seed_policies[0]), str(triple)]) == 0
+    assert [len(torch.load(p, weights_only=True)["control"]) for p in (pair, triple)] == [2, 3]
+    features = torch.rand(16, 64, 15, 20)
+
+    def q_values(path):
+        actor = run_folder.load_policy(path)[1]
+        return actor(actor_input(actor, features))["action_value"]
+
+    q0, q1 = q_values(seed_policies[0]), q_values(seed_policies[1])
+    assert not torch.allclose(q0, q1)
+    torch.testing.assert_close(q_values(pair), (q0 + q1) / 2)
+    torch.testing.assert_close(q_values(triple), (2 * q0 + q1) / 3)
+
+    # The members' memory inputs reach every network: two copies of a policy that chooses by its
+    # last command drive as it does.
+    last = last_action_policy(tmp_path)
+    twice = tmp_path / "twice.pt"
+    assert cli_main(["export-policy", str(last), str(last), str(twice)]) == 0
+    from torchrl_explore.control.evaluation import GreedyPolicy
+
+    one, two = (GreedyPolicy(*run_folder.load_policy(p)[:2]) for p in (last, twice))
+    frames = np.random.default_rng(1).uniform(0.5, 4.0, size=(6, 120, 160)).astype(np.float32)
+    assert [one(f) for f in frames] == [two(f) for f in frames] == [0, 1, 2, 0, 1, 2]
+
+    wrong = tmp_path / "mixed.pt"
+    assert cli_main(["export-policy", str(seed_policies[0]), str(last), str(wrong)]) == 2
+    assert not wrong.exists()
+    with pytest.raises(run_folder.RunFolderError, match="ensemble of 2 networks"):
+        run_folder.read_init_policy(pair, preset("tuned").replace(hidden=(8, 8, 8)), None)
 
 
 SHIPPED = sorted(SHIPPED_POLICIES.rglob("*.pt"))

@@ -109,10 +109,10 @@ def _evaluate(args) -> None:
 def _export_policy(args) -> None:
     from .control.run_folder import export_policy
 
-    if Path(args.policy).is_dir():  # a checkpoint folder
+    if len(args.policy) == 1 and Path(args.policy[0]).is_dir():  # a checkpoint folder
         from .control.checkpointer import checkpoint_policy
 
-        path = checkpoint_policy(args.policy, args.out, half=not args.full_precision)
+        path = checkpoint_policy(args.policy[0], args.out, half=not args.full_precision)
     else:
         path = export_policy(args.policy, args.out, half=not args.full_precision)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -288,10 +288,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own options")
     bench.set_defaults(func=_bench)
 
-    export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision), or "
-                                                   "write one from a checkpoint")
-    export.add_argument("policy", help="RUN/policy.pt, RUN/policy_best.pt, or a checkpoint RUN/checkpoints/it_N "
-                                       "(the weights mid-way)")
+    export = sub.add_parser("export-policy", help="copy a run's policy file for shipping (half precision), "
+                                                   "write one from a checkpoint, or one ensemble of several")
+    export.add_argument("policy", nargs="+", help="RUN/policy.pt, RUN/policy_best.pt, or a checkpoint "
+                                                  "RUN/checkpoints/it_N (the weights mid-way); several policy files "
+                                                  "(or shipped names): one file whose Q-values are the mean of theirs")
     export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
     export.set_defaults(func=_export_policy)

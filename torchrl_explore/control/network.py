@@ -113,6 +113,36 @@ class ControlNet(nn.Module):
         return pool_features(features, self.state_pool) if self.state_pool else features
 
 
+class QEnsemble(nn.Module):
+    """The mean Q-values of several :class:`ControlNet` s of one architecture, on the same inputs.
+
+    Most of a trained control network's decisions rest on Q-value gaps smaller than its own
+    errors, and networks trained apart err apart (README, The explorer): their mean errs less
+    than any of them. A policy file holding several networks' weights loads as this
+    (``export-policy A.pt B.pt ... OUT``). The options that decide what the networks read
+    (``last_action``, ``history``, ...) are the members', which must agree.
+    """
+
+    def __init__(self, members: list[ControlNet]):
+        super().__init__()
+        options = {_reads(m) for m in members}
+        if len(options) != 1:
+            raise ValueError(f"QEnsemble: its networks read different inputs: {sorted(options)}")
+        self.members = nn.ModuleList(members)
+        first = members[0]
+        self.hidden, self.feature_shape, self.last_action, self.mirror_symmetric, self.history, self.state_pool = (
+            first.hidden, first.feature_shape, first.last_action, first.mirror_symmetric, first.history,
+            first.state_pool)
+
+    def forward(self, features: torch.Tensor, *memory: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(features, *memory) for m in self.members]).mean(0)
+
+
+def _reads(net: ControlNet) -> tuple:
+    """What a control network reads and how it is built, as one comparable value."""
+    return net.hidden, net.feature_shape, net.last_action, net.mirror_symmetric, net.history, net.state_pool
+
+
 class EndToEndNet(nn.Module):
     """Preprocessed depth (..., 1, 120, 160) -> the perception CNN's conv stages -> :class:`ControlNet`.
 
@@ -138,20 +168,25 @@ def action_spec() -> Categorical:
 
 def make_actor(hidden: tuple[int, ...] = DQNConfig.hidden, perception: PerceptionNet | None = None,
                last_action: bool = False, mirror_symmetric: bool = False, history: tuple[int, ...] = (),
-               state_pool: tuple[int, ...] = ()) -> QValueActor:
+               state_pool: tuple[int, ...] = (), ensemble: int = 1) -> QValueActor:
     """The greedy Q-value actor: writes ``action_value`` and a categorical ``action``.
 
     Without ``perception`` it reads ``features`` (frozen CNN maps); with it, the actor is
     :class:`EndToEndNet` around a trainable copy of ``perception`` and reads ``depth`` (the
     :class:`~torchrl_explore.transforms.DepthPreprocess` output). With ``last_action`` it also
     reads :data:`LAST_ACTION`, with ``history`` :data:`HISTORY`; ``mirror_symmetric`` and
-    ``history``: see :class:`ControlNet` (frozen features only), as is ``state_pool``.
+    ``history``: see :class:`ControlNet` (frozen features only), as is ``state_pool``. With
+    ``ensemble`` > 1 the actor's Q-values are the mean of that many such networks
+    (:class:`QEnsemble`, frozen features only): a policy file's, not one to train.
     """
     extra = memory_keys(last_action, history)
     if perception is None:
-        net = ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric, history=history,
-                         state_pool=state_pool)
+        nets = [ControlNet(hidden, last_action=last_action, mirror_symmetric=mirror_symmetric, history=history,
+                           state_pool=state_pool) for _ in range(ensemble)]
+        net = nets[0] if ensemble == 1 else QEnsemble(nets)
         return QValueActor(net, in_keys=["features", *extra], spec=action_spec())
+    if ensemble != 1:
+        raise ValueError("an ensemble of control networks needs frozen features, not a trainable perception CNN")
     for option, value in (("mirror_symmetric", mirror_symmetric), ("history", history)):
         if value:
             raise ValueError(f"{option} needs frozen features, not a trainable perception CNN")
@@ -182,8 +217,8 @@ def actor_input(actor: QValueActor, x: torch.Tensor, last_action: torch.Tensor |
     return td
 
 
-def control_net(actor: QValueActor) -> ControlNet:
-    """The :class:`ControlNet` inside an actor of :func:`make_actor`."""
+def control_net(actor: QValueActor) -> ControlNet | QEnsemble:
+    """The :class:`ControlNet` (or :class:`QEnsemble`) inside an actor of :func:`make_actor`."""
     net = actor.module[0].module
     return net.control if isinstance(net, EndToEndNet) else net
 

@@ -28,7 +28,7 @@ from ..worlds import RANDOM_WORLDS
 from ..worlds import parse_world
 from ..transforms import check_history_steps, check_pool_kernel
 from .config import DQNConfig
-from .network import FEATURE_SHAPE, ControlNet, control_net, finetuned_perception, make_actor
+from .network import FEATURE_SHAPE, control_net, finetuned_perception, make_actor
 from .shipped import policy_path
 
 POLICY_FORMAT = "torchrl_explore.policy"
@@ -168,7 +168,7 @@ def load_policy(path: str | os.PathLike):
 def _policy_from_payload(payload: dict, path: Path):
     from ..transforms import make_perception_transform
 
-    actor = make_actor(**network_options(payload, path))
+    actor = make_actor(**network_options(payload, path), ensemble=len(control_members(payload)))
     load_control_weights(actor, payload, path)
     perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
     meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
@@ -194,16 +194,26 @@ def network_options(payload: dict, path: Path) -> dict:
         raise RunFolderError(f"{path}: {e}") from e
 
 
+def control_members(payload: dict) -> list[dict]:
+    """The control weights of a policy file, one dict per network: one, or an ensemble's several
+    (``"control"`` a list; :func:`export_policy` of several files)."""
+    control = payload["control"]
+    return control if isinstance(control, list) else [control]
+
+
 def load_control_weights(actor, payload: dict, path: Path) -> None:
     """Put a policy file's control weights (``payload``, read from ``path``) into ``actor``'s
-    control network, in full precision.
+    control network (an ensemble's into its members), in full precision.
 
     Raises:
         RunFolderError: the weights do not fit the network.
     """
-    net: ControlNet = control_net(actor)
+    net = control_net(actor)
+    members = control_members(payload)
+    prefixes = [""] if len(members) == 1 else [f"members.{i}." for i in range(len(members))]
+    weights = {prefix + k: v.float() for prefix, member in zip(prefixes, members) for k, v in member.items()}
     try:
-        net.load_state_dict(without_subnormals({k: v.float() for k, v in payload["control"].items()}))
+        net.load_state_dict(without_subnormals(weights))
     except RuntimeError as e:
         raise RunFolderError(f"{path}: control weights do not fit hidden sizes {payload['hidden']}: "
                              f"{str(e).splitlines()[0][:200]}") from e
@@ -223,14 +233,15 @@ def read_init_policy(path: str | os.PathLike, config: DQNConfig, perception) -> 
     """
     path = policy_path(path)
     payload = read_policy_payload(path)
+    if len(control_members(payload)) > 1:
+        raise RunFolderError(f"--init-policy {path}: it is an ensemble of {len(control_members(payload))} networks; "
+                             "a run trains one: start it from one of its members")
     found = network_options(payload, path)
     wanted = {name: getattr(config, name) for name in found}
     differ = [f"{name} {found[name]} (the run's: {wanted[name]})" for name in found if found[name] != wanted[name]]
     if differ:
         raise RunFolderError(f"--init-policy {path}: its control network differs from the run's: {'; '.join(differ)}")
-    own = _perception_checkpoint(perception)["state_dict"]
-    theirs = payload["perception"].get("state_dict", {})
-    if own.keys() != theirs.keys() or any(not torch.equal(own[k], theirs[k]) for k in own):
+    if not _same_weights(_perception_checkpoint(perception)["state_dict"], payload["perception"].get("state_dict", {})):
         raise RunFolderError(f"--init-policy {path}: it was trained on other perception weights than the run's "
                              f"({perception or SHIPPED_PERCEPTION}); pass the CNN it was trained on with --perception")
     return path, payload
@@ -256,15 +267,37 @@ def read_policy_payload(path: str | os.PathLike) -> dict:
     return payload
 
 
-def export_policy(src: str | os.PathLike, dst: str | os.PathLike, half: bool = True) -> Path:
+def _same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: bool = True) -> Path:
     """Copy a policy file for shipping: checked to load, control weights in half precision
-    (half the size; the greedy actions of the shipped policies are unchanged, see the README)."""
-    src, dst = Path(src), Path(dst)
-    payload = read_policy_payload(src)
-    _policy_from_payload(payload, src)  # refuse to ship a file that does not load
-    if half:
-        payload["control"] = {k: v.half() for k, v in payload["control"].items()}
-    payload["exported_from"] = str(src)
+    (half the size; the greedy actions of the shipped policies are unchanged, see the README).
+
+    ``src`` may be several files (or shipped names): the copy is then their ensemble, whose
+    Q-values are the mean of all their networks' (:class:`~.network.QEnsemble`; an ensemble among
+    them gives each of its networks). They must be the same control network on the same
+    perception weights; the copy keeps the first one's config and trained-on world.
+
+    Raises:
+        RunFolderError: a file that does not load, or ensemble members that differ (named).
+    """
+    srcs = [Path(p) for p in (src if isinstance(src, list) else [src])]
+    payloads = [read_policy_payload(p) for p in srcs]
+    for p, payload in zip(srcs, payloads):
+        _policy_from_payload(payload, p)  # refuse to ship a file that does not load
+    payload = payloads[0]
+    for p, other in zip(srcs[1:], payloads[1:]):
+        if network_options(other, p) != network_options(payload, srcs[0]):
+            raise RunFolderError(f"cannot make one ensemble of {srcs[0]} and {p}: their control networks differ "
+                                 f"({network_options(payload, srcs[0])} against {network_options(other, p)})")
+        if not _same_weights(payload["perception"]["state_dict"], other["perception"]["state_dict"]):
+            raise RunFolderError(f"cannot make one ensemble of {srcs[0]} and {p}: they read other perception weights")
+    members = [m for other in payloads for m in control_members(other)]
+    members = [{k: v.half() if half else v for k, v in m.items()} for m in members]
+    payload["control"] = members[0] if len(members) == 1 else members
+    payload["exported_from"] = str(srcs[0]) if len(srcs) == 1 else [str(p) for p in srcs]
     with atomic_path(dst) as tmp:
         torch.save(payload, tmp)
-    return dst
+    return Path(dst)
