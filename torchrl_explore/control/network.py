@@ -119,15 +119,12 @@ class QEnsemble(nn.Module):
     Most of a trained control network's decisions rest on Q-value gaps smaller than its own
     errors, and networks trained apart err apart (README, The explorer): their mean errs less
     than any of them. A policy file holding several networks' weights loads as this
-    (``export-policy A.pt B.pt ... OUT``). The options that decide what the networks read
-    (``last_action``, ``history``, ...) are the members', which must agree.
+    (``export-policy A.pt B.pt ... OUT``, which refuses networks that differ). What it reads
+    (``last_action``, ``history``, ...) is what its first network reads.
     """
 
     def __init__(self, members: list[ControlNet]):
         super().__init__()
-        options = {_reads(m) for m in members}
-        if len(options) != 1:
-            raise ValueError(f"QEnsemble: its networks read different inputs: {sorted(options)}")
         self.members = nn.ModuleList(members)
         first = members[0]
         self.hidden, self.feature_shape, self.last_action, self.mirror_symmetric, self.history, self.state_pool = (
@@ -136,11 +133,6 @@ class QEnsemble(nn.Module):
 
     def forward(self, features: torch.Tensor, *memory: torch.Tensor) -> torch.Tensor:
         return torch.stack([m(features, *memory) for m in self.members]).mean(0)
-
-
-def _reads(net: ControlNet) -> tuple:
-    """What a control network reads and how it is built, as one comparable value."""
-    return net.hidden, net.feature_shape, net.last_action, net.mirror_symmetric, net.history, net.state_pool
 
 
 class EndToEndNet(nn.Module):
