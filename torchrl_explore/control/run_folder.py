@@ -288,10 +288,11 @@ def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: b
     for p, payload in zip(srcs, payloads):
         _policy_from_payload(payload, p)  # refuse to ship a file that does not load
     payload = payloads[0]
+    network = network_options(payload, srcs[0])
     for p, other in zip(srcs[1:], payloads[1:]):
-        if network_options(other, p) != network_options(payload, srcs[0]):
+        if network_options(other, p) != network:
             raise RunFolderError(f"cannot make one ensemble of {srcs[0]} and {p}: their control networks differ "
-                                 f"({network_options(payload, srcs[0])} against {network_options(other, p)})")
+                                 f"({network} against {network_options(other, p)})")
         if not _same_weights(payload["perception"]["state_dict"], other["perception"]["state_dict"]):
             raise RunFolderError(f"cannot make one ensemble of {srcs[0]} and {p}: they read other perception weights")
     members = [m for other in payloads for m in control_members(other)]
