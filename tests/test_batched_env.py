@@ -12,6 +12,7 @@ from tensordict import TensorDict
 from conftest import box_room
 from torchrl_explore.batched import CAUSES, BatchedCorridorEnv, PackError, pack_worlds
 from torchrl_explore.envs import REACHED_END, CorridorEnv
+from torchrl_explore.envs.corridor_env import clearance_reading
 from torchrl_explore.teleop import Expert
 from torchrl_explore.worlds import Obstacle, Route, World, load_world
 from torchrl_explore.worlds import clearance as world_clearance
@@ -206,6 +207,7 @@ def _replay_pybullet_poses(world, steps: int, seed: int, options=None, **rules):
     {"reward": "progress", "start": "route", "no_progress_steps": 12, "max_episode_steps": 200,
      "end_at_route_end": True},  # a loop has no end: the option changes nothing there
     {"reward": "bounded_progress", "start": "route", "max_episode_steps": 120},
+    {"reward": "progress", "clearance_penalty": 0.5, "clearance_depth": 1.5, "max_episode_steps": 120},
 ])
 def test_rules_are_the_pybullet_envs(rules):
     """Given the pybullet robot's poses, the batched env's rewards, ends and info are the pybullet env's."""
@@ -220,6 +222,9 @@ def test_rules_are_the_pybullet_envs(rules):
             assert out["info", key].item() == pytest.approx(info[key], abs=2e-3), key
         assert out["info", "laps"].item() == info["laps"]
         assert out["info", "min_depth"].item() == pytest.approx(info["min_depth"], abs=0.01)
+    if rules.get("clearance_penalty"):  # the expert's corners come near the walls: the penalty is taken
+        near = [clearance_reading(out["depth"][0].numpy()) for *_, out in rows]
+        assert sum(d < rules["clearance_depth"] for d in near) >= 5
 
 
 @pytest.mark.parametrize("reward, margin", [("paper", None), ("progress", None), ("progress", 0.2)])

@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import torchrl_explore  # noqa: F401  (registers the ids)
 from conftest import box_room
 from torchrl_explore.envs import BUILTIN_IDS, FORWARD, LEFT, CorridorEnv, make_gym_env
+from torchrl_explore.envs.corridor_env import clearance_reading
 from torchrl_explore.teleop import Expert
 from torchrl_explore.worlds import Route, load_world
 
@@ -266,6 +267,30 @@ def test_bounded_progress_reward_is_the_progress_reward_clipped_at_one_step():
         env.close()
     assert max(rewards["progress"]) > 2 and max(rewards["bounded_progress"]) == pytest.approx(1.0)
     assert rewards["bounded_progress"] == pytest.approx([min(max(r, -1.0), 1.0) for r in rewards["progress"]])
+
+
+def test_clearance_penalty_grows_as_the_end_wall_comes_near():
+    """Driving straight at the straight corridor's end wall, a move pays +1 while the wall is
+    beyond ``clearance_depth``, then less in proportion to how far inside it the robot is, down
+    to 1 - ``clearance_penalty`` at 0.6 m; the crash itself is -50 as before. The floor, 0.74 m
+    away in every frame's bottom row, costs nothing."""
+    env = CorridorEnv("straight_corridor", clearance_penalty=0.5, clearance_depth=1.5)
+    obs, info = env.reset(seed=0)
+    assert info["min_depth"] < 0.75 < clearance_reading(obs["depth"])  # the floor, then the side walls
+    steps, terminated = [], False
+    while not terminated:
+        obs, r, terminated, _, info = env.step(FORWARD)
+        steps.append((r, clearance_reading(obs["depth"])))
+    env.close()
+    *moves, (crash, _) = steps
+    assert crash == -50
+    near = [(r, d) for r, d in moves if d < 1.5]
+    assert len(near) >= 3 and all(r == 1.0 for r, d in moves if d >= 1.5)
+    assert [r for r, _ in near] == pytest.approx([1 - 0.5 * (1.5 - d) / 0.9 for _, d in near])
+    assert [r for r, _ in near] == sorted(r for r, _ in near)[::-1] and near[-1][0] < 0.7
+    for bad in ({"clearance_penalty": -1.0}, {"clearance_depth": 0.5}):
+        with pytest.raises(ValueError, match="clearance_depth above min_depth"):
+            CorridorEnv("straight_corridor", **bad)
 
 
 def test_random_worlds_change_every_episode_and_the_expert_gets_round():

@@ -11,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..commands import REST
-from ..envs.corridor_env import EnvConfig, route_end_line
+from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..teleop.expert import ExpertConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
@@ -58,7 +58,8 @@ class BatchedCorridorEnv(EnvBase):
 
     ## Rewards, Starting State, Episode End
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or a progress
-    reward (``progress``, ``bounded_progress``), -50 and ``terminated`` on ``min_depth``,
+    reward (``progress``, ``bounded_progress``), less ``clearance_penalty`` near something in
+    view, -50 and ``terminated`` on ``min_depth``,
     ``wall_contact``, ``obstacle_contact``, ``stuck`` and ``no_progress``; ``terminated`` without
     it on ``reached_end`` (an open route driven to 90%, or to ``route_end_margin`` short of its
     end, with ``end_at_route_end``);
@@ -277,6 +278,10 @@ class BatchedCorridorEnv(EnvBase):
             if c.reward == "bounded_progress":
                 steps_of_progress = steps_of_progress.clamp(-1.0, 1.0)
             step_reward = c.step_reward * steps_of_progress
+        if c.clearance_penalty > 0:
+            near = depth[:, : clearance_rows(depth.shape[1])].amin(dim=(1, 2))
+            inside = (c.clearance_depth - near) / (c.clearance_depth - c.min_depth)
+            step_reward = step_reward - c.clearance_penalty * inside.clamp(0.0, 1.0)
         reward = torch.where(crashed, c.crash_reward, step_reward)
         if self.hard_worlds > 0:
             self._note_outcomes(world, crashed, terminated | truncated)

@@ -40,6 +40,14 @@ class EnvConfig:
     is cut to one step's pay, and cutting inside a bend pays less than driving round it."""
     min_depth: float = 0.6
     """An episode ends when the nearest depth reading drops below this, metres (paper: 0.6 m)."""
+    clearance_penalty: float = 0.0
+    """Taken from the reward of every move that does not end the episode, in full at ``min_depth``
+    and in proportion above it, to nothing at ``clearance_depth``, by the nearest reading at or
+    above the camera's height (:func:`clearance_reading`): the -50 comes only at 0.6 m, by when
+    an obstacle that came into view late is often past avoiding, and this tells the learner
+    earlier that the robot is closing on something. 0 = off (the paper's rules)."""
+    clearance_depth: float = 1.0
+    """Metres; see ``clearance_penalty``. Above ``min_depth``."""
     stuck_steps: int = 4
     """The robot is stuck when it moved less than ``stuck_distance`` over this many steps."""
     stuck_distance: float = 0.02
@@ -111,6 +119,9 @@ class EnvConfig:
         if self.route_end_margin is not None and not self.end_at_route_end:
             raise ValueError("EnvConfig.route_end_margin moves the end of end_at_route_end: set end_at_route_end=True "
                              "with it")
+        if not self.clearance_penalty >= 0 or not self.clearance_depth > self.min_depth:
+            raise ValueError(f"EnvConfig.clearance_penalty must be >= 0 and clearance_depth above min_depth "
+                             f"({self.min_depth} m), got {self.clearance_penalty!r} and {self.clearance_depth!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -127,6 +138,20 @@ def route_end_line(length: float, margin: float | None) -> float:
     its end but never before :data:`REACHED_END`."""
     goal = REACHED_END * length
     return goal if margin is None else max(goal, length - margin)
+
+
+def clearance_rows(height: int) -> int:
+    """How many of a frame's top rows :attr:`EnvConfig.clearance_penalty` reads: those at and
+    above the level camera's height, down to the first row below its centre. The floor is in
+    every frame's bottom rows, 0.74 m away (0.3 m down at the edge of the 44-degree vertical
+    view), nearer than any useful clearance; these rows never see it within 80 m, and every wall or
+    obstacle (0.3 m high or more) reaches into them."""
+    return height // 2 + 1
+
+
+def clearance_reading(depth: np.ndarray) -> float:
+    """The nearest reading of the rows :func:`clearance_rows` keeps (NaN if they have none)."""
+    return nearest_reading(depth[: clearance_rows(depth.shape[0])])
 
 
 def nearest_reading(depth: np.ndarray) -> float:
@@ -162,7 +187,8 @@ class CorridorEnv(gym.Env):
     +1 for every step; -50 for the step that ends the episode by a crash or by getting stuck
     (paper, Table 2), or by making no progress (``no_progress_steps``). ``reward="progress"`` pays the step's progress along the route instead
     (1 for a full straight step along it), keeping the -50; ``reward="bounded_progress"`` the same,
-    each step's pay clipped to at most one straight step's either way.
+    each step's pay clipped to at most one straight step's either way. ``clearance_penalty=P``
+    takes up to P from a move that ends nearer than ``clearance_depth`` to something in view.
 
     ## Starting State
     ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
@@ -320,6 +346,10 @@ class CorridorEnv(gym.Env):
             if self.config.reward == "bounded_progress":
                 steps_of_progress = min(max(steps_of_progress, -1.0), 1.0)
             reward = self.config.step_reward * steps_of_progress
+        near = clearance_reading(depth)
+        if not crashed and self.config.clearance_penalty > 0 and near < self.config.clearance_depth:
+            c = self.config
+            reward -= c.clearance_penalty * min((c.clearance_depth - near) / (c.clearance_depth - c.min_depth), 1.0)
         return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
 
     def render(self):
