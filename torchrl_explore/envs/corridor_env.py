@@ -142,10 +142,10 @@ def route_end_line(length: float, margin: float | None) -> float:
 
 def clearance_rows(height: int) -> int:
     """How many of a frame's top rows :attr:`EnvConfig.clearance_penalty` reads: those at and
-    above the level camera's height, down to the first row below its centre. The floor is in
-    every frame's bottom rows, 0.74 m away (0.3 m down at the edge of the 44-degree vertical
-    view), nearer than any useful clearance; these rows never see it within 80 m, and every wall or
-    obstacle (0.3 m high or more) reaches into them."""
+    above the level camera's height, down to the first row below its centre. The floor, 0.3 m
+    below the camera, is 0.74 m away in every frame's bottom row (the edge of the 44-degree
+    vertical view), nearer than any useful clearance; these rows would meet it only 80 m away,
+    beyond the 4.5 m range, while every wall or obstacle (0.3 m high or more) reaches into them."""
     return height // 2 + 1
 
 
@@ -346,10 +346,11 @@ class CorridorEnv(gym.Env):
             if self.config.reward == "bounded_progress":
                 steps_of_progress = min(max(steps_of_progress, -1.0), 1.0)
             reward = self.config.step_reward * steps_of_progress
-        near = clearance_reading(depth)
-        if not crashed and self.config.clearance_penalty > 0 and near < self.config.clearance_depth:
-            c = self.config
-            reward -= c.clearance_penalty * min((c.clearance_depth - near) / (c.clearance_depth - c.min_depth), 1.0)
+        c = self.config
+        if not crashed and c.clearance_penalty > 0:
+            inside = (c.clearance_depth - clearance_reading(depth)) / (c.clearance_depth - c.min_depth)
+            if inside > 0:  # False for NaN: rows without a reading cost nothing
+                reward -= c.clearance_penalty * min(inside, 1.0)
         return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
 
     def render(self):
