@@ -208,6 +208,7 @@ def _replay_pybullet_poses(world, steps: int, seed: int, options=None, **rules):
      "end_at_route_end": True},  # a loop has no end: the option changes nothing there
     {"reward": "bounded_progress", "start": "route", "max_episode_steps": 120},
     {"reward": "progress", "clearance_penalty": 0.5, "clearance_depth": 1.5, "max_episode_steps": 120},
+    {"reward": "progress", "reversal_penalty": 0.4, "max_episode_steps": 120},
 ])
 def test_rules_are_the_pybullet_envs(rules):
     """Given the pybullet robot's poses, the batched env's rewards, ends and info are the pybullet env's."""
@@ -225,6 +226,11 @@ def test_rules_are_the_pybullet_envs(rules):
     if rules.get("clearance_penalty"):  # the expert's corners come near the walls: the penalty is taken
         near = [clearance_reading(out["depth"][0].numpy()) for *_, out in rows]
         assert sum(d < rules["clearance_depth"] for d in near) >= 5
+    if rules.get("reversal_penalty"):  # the expert's right after each injected left: the penalty is taken
+        plain = _replay_pybullet_poses("circular_corridor", 200, seed=2, reward="progress", max_episode_steps=120)
+        taken = [p[0] - r[0] for p, r in zip(plain, rows)]
+        assert sum(t == pytest.approx(0.4) for t in taken) >= 3
+        assert all(t == pytest.approx(0.4) or t == pytest.approx(0.0) for t in taken)
 
 
 @pytest.mark.parametrize("reward, margin", [("paper", None), ("progress", None), ("progress", 0.2)])

@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 import torchrl_explore  # noqa: F401  (registers the ids)
 from conftest import box_room
-from torchrl_explore.envs import BUILTIN_IDS, FORWARD, LEFT, CorridorEnv, make_gym_env
+from torchrl_explore.envs import BUILTIN_IDS, FORWARD, LEFT, RIGHT, CorridorEnv, make_gym_env
 from torchrl_explore.envs.corridor_env import clearance_reading
 from torchrl_explore.teleop import Expert
 from torchrl_explore.worlds import Route, load_world
@@ -291,6 +291,25 @@ def test_clearance_penalty_grows_as_the_end_wall_comes_near():
     for bad in ({"clearance_penalty": -1.0}, {"clearance_depth": 0.5}):
         with pytest.raises(ValueError, match="clearance_depth above min_depth"):
             CorridorEnv("straight_corridor", **bad)
+
+
+def test_reversal_penalty_is_taken_from_a_turn_the_other_way_only():
+    """``reversal_penalty``: left after right and right after left pay that much less than the
+    same moves without it; the first turn, a turn after forward and a turn the same way again
+    pay as before."""
+    moves = [LEFT, RIGHT, RIGHT, LEFT, FORWARD, RIGHT, FORWARD, LEFT]
+
+    def rewards(**rules):
+        env = CorridorEnv("circular_corridor", reward="progress", **rules)
+        env.reset(seed=0)
+        paid = [env.step(a)[1] for a in moves]
+        env.close()
+        return paid
+
+    plain, penalised = rewards(), rewards(reversal_penalty=0.4)
+    assert [p - q for p, q in zip(plain, penalised)] == pytest.approx([0, 0.4, 0, 0.4, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="reversal_penalty must be >= 0"):
+        CorridorEnv("straight_corridor", reversal_penalty=-0.1)
 
 
 def test_random_worlds_change_every_episode_and_the_expert_gets_round():

@@ -59,7 +59,7 @@ class BatchedCorridorEnv(EnvBase):
     ## Rewards, Starting State, Episode End
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or a progress
     reward (``progress``, ``bounded_progress``), less ``clearance_penalty`` near something in
-    view, -50 and ``terminated`` on ``min_depth``,
+    view and ``reversal_penalty`` for a turn the other way from the last, -50 and ``terminated`` on ``min_depth``,
     ``wall_contact``, ``obstacle_contact``, ``stuck`` and ``no_progress``; ``terminated`` without
     it on ``reached_end`` (an open route driven to 90%, or to ``route_end_margin`` short of its
     end, with ``end_at_route_end``);
@@ -250,6 +250,7 @@ class BatchedCorridorEnv(EnvBase):
         min_depth = depth.amin(dim=(1, 2))
         st["steps"] = st["steps"] + 1
         st["distance"] = st["distance"] + torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
+        reversed_turn = ((action - 1) * (st["previous"] - 1) == -1)  # left after right or right after left
         s = progress.project(self.packed, world, xy)
         step_progress = progress.advance(self.packed, world, st["route_s"], s)
         st["progress"] = st["progress"] + step_progress
@@ -282,6 +283,7 @@ class BatchedCorridorEnv(EnvBase):
             near = depth[:, : clearance_rows(depth.shape[1])].amin(dim=(1, 2))
             inside = (c.clearance_depth - near) / (c.clearance_depth - c.min_depth)
             step_reward = step_reward - c.clearance_penalty * inside.clamp(0.0, 1.0)
+        step_reward = step_reward - c.reversal_penalty * reversed_turn
         reward = torch.where(crashed, c.crash_reward, step_reward)
         if self.hard_worlds > 0:
             self._note_outcomes(world, crashed, terminated | truncated)

@@ -48,6 +48,13 @@ class EnvConfig:
     earlier that the robot is closing on something. 0 = off (the paper's rules)."""
     clearance_depth: float = 1.0
     """Metres; see ``clearance_penalty``. Above ``min_depth``."""
+    reversal_penalty: float = 0.0
+    """Taken from the reward of every move that does not end the episode and turns the other way
+    from the move before (left right after right, right right after left): a robot that wavers
+    between the two turns where it must keep turning one way (a sharp corner, the gap past an
+    obstacle) goes on nearly straight, and the progress reward, which pays a weave as much as a
+    straight line, never tells it so. The control network must read its last command
+    (``DQNConfig.last_action``) to know what a move will cost. 0 = off (the paper's rules)."""
     stuck_steps: int = 4
     """The robot is stuck when it moved less than ``stuck_distance`` over this many steps."""
     stuck_distance: float = 0.02
@@ -122,6 +129,8 @@ class EnvConfig:
         if not self.clearance_penalty >= 0 or not self.clearance_depth > self.min_depth:
             raise ValueError(f"EnvConfig.clearance_penalty must be >= 0 and clearance_depth above min_depth "
                              f"({self.min_depth} m), got {self.clearance_penalty!r} and {self.clearance_depth!r}")
+        if not self.reversal_penalty >= 0:
+            raise ValueError(f"EnvConfig.reversal_penalty must be >= 0, got {self.reversal_penalty!r}")
         if self.no_progress_steps < 0 or self.no_progress_distance <= 0:
             raise ValueError(f"EnvConfig.no_progress_steps must be >= 0 and no_progress_distance > 0, got "
                              f"{self.no_progress_steps} and {self.no_progress_distance}")
@@ -188,7 +197,8 @@ class CorridorEnv(gym.Env):
     (paper, Table 2), or by making no progress (``no_progress_steps``). ``reward="progress"`` pays the step's progress along the route instead
     (1 for a full straight step along it), keeping the -50; ``reward="bounded_progress"`` the same,
     each step's pay clipped to at most one straight step's either way. ``clearance_penalty=P``
-    takes up to P from a move that ends nearer than ``clearance_depth`` to something in view.
+    takes up to P from a move that ends nearer than ``clearance_depth`` to something in view,
+    ``reversal_penalty=P`` takes P from a turn the other way from the move before.
 
     ## Starting State
     ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
@@ -315,6 +325,7 @@ class CorridorEnv(gym.Env):
             raise ValueError(f"action must be 0 (left), 1 (forward) or 2 (right), got {action!r}")
         ep = self._episode
         r = self.robot_config
+        reversed_turn = ep.command[1] * TURN_SIGN[int(action)] < 0
         ep.command = (r.linear_speed, TURN_SIGN[int(action)] * r.angular_speed)
         self.sim.step(*ep.command)
         pose = self.sim.pose()
@@ -351,6 +362,8 @@ class CorridorEnv(gym.Env):
             inside = (c.clearance_depth - clearance_reading(depth)) / (c.clearance_depth - c.min_depth)
             if inside > 0:  # False for NaN: rows without a reading cost nothing
                 reward -= c.clearance_penalty * min(inside, 1.0)
+        if not crashed and reversed_turn:
+            reward -= c.reversal_penalty
         return {"depth": depth}, reward, terminated, truncated, self._info(pose, depth, cause)
 
     def render(self):
