@@ -49,7 +49,7 @@ class EnvConfig:
     clearance_depth: float = 1.0
     """Metres; see ``clearance_penalty``. Above ``min_depth``."""
     reversal_penalty: float = 0.0
-    """Taken from the reward of every move that does not end the episode and turns the other way
+    """Taken from the reward of every move that does not crash and turns the other way
     from the move before (left right after right, right right after left): a robot that wavers
     between the two turns where it must keep turning one way (a sharp corner, the gap past an
     obstacle) goes on nearly straight, and the progress reward, which pays a weave as much as a
