@@ -49,10 +49,10 @@ class EnvConfig:
     clearance_depth: float = 1.0
     """Metres; see ``clearance_penalty``. Above ``min_depth``."""
     reversal_penalty: float = 0.0
-    """Taken from the reward of every move that does not crash and turns the other way
-    from the move before (left right after right, right right after left): a robot that wavers
-    between the two turns where it must keep turning one way (a sharp corner, the gap past an
-    obstacle) goes on nearly straight, and the progress reward, which pays a weave as much as a
+    """Taken from the reward of every move that does not crash and turns the other way from the
+    move before (a left turn just after a right one, or a right just after a left): a robot that
+    wavers between the two turns where it must keep turning one way (a sharp corner, the gap past
+    an obstacle) goes on nearly straight, and the progress reward, which pays a weave as much as a
     straight line, never tells it so. The control network must read its last command
     (``DQNConfig.last_action``) to know what a move will cost. 0 = off (the paper's rules)."""
     stuck_steps: int = 4
