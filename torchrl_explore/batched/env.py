@@ -250,7 +250,7 @@ class BatchedCorridorEnv(EnvBase):
         min_depth = depth.amin(dim=(1, 2))
         st["steps"] = st["steps"] + 1
         st["distance"] = st["distance"] + torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
-        reversed_turn = ((action - 1) * (st["previous"] - 1) == -1)  # left after right or right after left
+        reversed_turn = (action - 1) * (st["previous"] - 1) == -1  # left after right or right after left
         s = progress.project(self.packed, world, xy)
         step_progress = progress.advance(self.packed, world, st["route_s"], s)
         st["progress"] = st["progress"] + step_progress
