@@ -10,7 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..commands import REST
+from ..commands import LEFT, REST, RIGHT
 from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..teleop.expert import ExpertConfig
@@ -59,12 +59,11 @@ class BatchedCorridorEnv(EnvBase):
     ## Rewards, Starting State, Episode End
     As the pybullet env (:class:`~torchrl_explore.envs.EnvConfig`): +1 per step or a progress
     reward (``progress``, ``bounded_progress``), less ``clearance_penalty`` near something in
-    view and ``reversal_penalty`` for a turn the other way from the last, -50 and ``terminated`` on ``min_depth``,
-    ``wall_contact``, ``obstacle_contact``, ``stuck`` and ``no_progress``; ``terminated`` without
-    it on ``reached_end`` (an open route driven to 90%, or to ``route_end_margin`` short of its
-    end, with ``end_at_route_end``);
-    ``truncated`` at ``max_episode_steps``; starts ``fixed``, ``jitter`` or ``route``. A reset
-    tensordict may hold ``start_pose`` (N, 3) to place the robots being reset (only those named by
+    view and ``reversal_penalty`` for a turn the other way from the last, -50 and ``terminated``
+    on ``min_depth``, ``wall_contact``, ``obstacle_contact``, ``stuck`` and ``no_progress``;
+    ``terminated`` without it on ``reached_end`` (an open route driven to 90%, or to
+    ``route_end_margin`` short of its end, with ``end_at_route_end``); ``truncated`` at
+    ``max_episode_steps``; starts ``fixed``, ``jitter`` or ``route``. A reset tensordict may hold ``start_pose`` (N, 3) to place the robots being reset (only those named by
     ``"_reset"``, or all); given to this env itself (a ``TransformedEnv`` passes its base env only
     the reset keys).
 
@@ -250,7 +249,8 @@ class BatchedCorridorEnv(EnvBase):
         min_depth = depth.amin(dim=(1, 2))
         st["steps"] = st["steps"] + 1
         st["distance"] = st["distance"] + torch.linalg.vector_norm(xy - st["pose"][:, :2], dim=-1)
-        reversed_turn = (action - 1) * (st["previous"] - 1) == -1  # left after right or right after left
+        previous = st["previous"]
+        reversed_turn = ((action == LEFT) & (previous == RIGHT)) | ((action == RIGHT) & (previous == LEFT))
         s = progress.project(self.packed, world, xy)
         step_progress = progress.advance(self.packed, world, st["route_s"], s)
         st["progress"] = st["progress"] + step_progress
