@@ -63,9 +63,9 @@ class BatchedCorridorEnv(EnvBase):
     on ``min_depth``, ``wall_contact``, ``obstacle_contact``, ``stuck`` and ``no_progress``;
     ``terminated`` without it on ``reached_end`` (an open route driven to 90%, or to
     ``route_end_margin`` short of its end, with ``end_at_route_end``); ``truncated`` at
-    ``max_episode_steps``; starts ``fixed``, ``jitter`` or ``route``. A reset tensordict may hold ``start_pose`` (N, 3) to place the robots being reset (only those named by
-    ``"_reset"``, or all); given to this env itself (a ``TransformedEnv`` passes its base env only
-    the reset keys).
+    ``max_episode_steps``; starts ``fixed``, ``jitter`` or ``route``. A reset tensordict may hold
+    ``start_pose`` (N, 3) to place the robots being reset (only those named by ``"_reset"``, or
+    all); given to this env itself (a ``TransformedEnv`` passes its base env only the reset keys).
 
     ## Arguments
     ```python
