@@ -190,9 +190,12 @@ def _frozen_policy(tmp_path, perception):
 
 def test_export_policy_from_a_checkpoint_gives_that_checkpoints_weights(tmp_path, perception):
     """``export-policy RUN/checkpoints/it_N`` writes the weights the run had at frame N: at the last
-    checkpoint, the run's own policy.pt (half precision); a folder that is not a checkpoint is one error."""
+    checkpoint, the run's own policy.pt (half precision); a folder that is not a checkpoint is one error.
+    With ``keep_policies`` the run writes the same file for every checkpoint, the pruned ones too."""
     run = tmp_path / "run"
-    train(preset("paper", **TINY), "straight_corridor", run, seed=2, perception=perception)
+    train(preset("paper", **TINY, keep_policies=True), "straight_corridor", run, seed=2, perception=perception)
+    kept = sorted(p.name for p in (run / "policies").iterdir())
+    assert kept == ["it_000010.pt", "it_000020.pt", "it_000030.pt", "it_000040.pt"]
     earlier_checkpoint, last = sorted((run / "checkpoints").glob("it_*"))  # frames 30 and 40: the run keeps two
     dst = tmp_path / "mid.pt"
     assert cli_main(["export-policy", str(last), str(dst)]) == 0
@@ -204,5 +207,8 @@ def test_export_policy_from_a_checkpoint_gives_that_checkpoints_weights(tmp_path
     assert cli_main(["export-policy", str(earlier_checkpoint), str(earlier)]) == 0
     assert any(not torch.equal(torch.load(earlier, weights_only=True)["control"][k], exported["control"][k])
                for k in final["control"])
+    for name, file in ((earlier_checkpoint.name, earlier), (last.name, dst)):
+        kept_weights = torch.load(run / "policies" / f"{name}.pt", weights_only=True)["control"]
+        assert all(torch.equal(kept_weights[k], v) for k, v in torch.load(file, weights_only=True)["control"].items())
     assert cli_main(["export-policy", str(tmp_path), str(tmp_path / "x.pt")]) == 2
     assert not (tmp_path / "x.pt").exists()

@@ -60,7 +60,7 @@ class Checkpointer:
     # -- saving --------------------------------------------------------------------------------
     def save(self, state: TrainState) -> Path:
         """Write a checkpoint of everything at ``state.iteration``; returns its folder."""
-        folder = self.root / f"it_{state.iteration:06d}"
+        folder = self.root / run_folder.checkpoint_name(state.iteration)
         previous = self.latest_name()
         replay = self.deltas.save(self.buffer, self._replay_records.get(previous))
         if folder.exists():  # left by a run killed before naming it

@@ -74,6 +74,11 @@ class DQNConfig:
     """Test episodes are cut off here, so that a good policy does not stall training."""
     checkpoint_every: int = 300
     """Write a resumable checkpoint every this many iterations (paper: 300)."""
+    keep_policies: bool = False
+    """Also write each checkpoint's weights as a policy file, ``RUN/policies/it_N.pt`` (half
+    precision, what ``export-policy RUN/checkpoints/it_N`` writes; about 3 MB each). The run
+    folder keeps only its last two checkpoints, and DQN's weights can be worse at a run's end than
+    part of the way through: with this, every point of the run can be driven afterwards."""
     finetune_perception: bool = False
     """Train the perception CNN's conv stages end to end by the DQN loss (the paper's future work),
     starting from the perception checkpoint, instead of keeping them frozen. The replay buffer then

@@ -66,8 +66,9 @@ class Evaluator:
             self.save_policy(self.out / "policy_best.pt")
         return mean
 
-    def save_policy(self, path: Path) -> Path:
-        return run_folder.save_policy(self.out, self.actor, self.config, self.perception, self.name, path=path)
+    def save_policy(self, path: Path, half: bool = False) -> Path:
+        return run_folder.save_policy(self.out, self.actor, self.config, self.perception, self.name, half=half,
+                                      path=path)
 
     def close(self) -> None:
         self.env.close()

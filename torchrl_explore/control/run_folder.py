@@ -6,6 +6,7 @@
     RUN/checkpoints/, RUN/replay/    resumable checkpoints (checkpointer.py)
     RUN/policy.pt                    what ``torchrl-explore evaluate`` loads (the last weights)
     RUN/policy_best.pt               the weights of the best greedy test so far
+    RUN/policies/it_N.pt             each checkpoint's weights (``keep_policies`` only)
     RUN/*.png                        plots (``torchrl-explore plot RUN``)
 """
 
@@ -118,6 +119,17 @@ def read_metrics(out: Path) -> dict[str, tuple[list[int], list[float]]]:
 
 
 # -- the policy file ------------------------------------------------------------------------------
+def checkpoint_name(iteration: int) -> str:
+    """``it_N``, N padded to six digits so that a run's checkpoints sort by iteration."""
+    return f"it_{iteration:06d}"
+
+
+def kept_policy_path(out: Path, iteration: int) -> Path:
+    """Where a run with ``keep_policies`` writes the policy of its checkpoint at ``iteration``,
+    named as the checkpoint is."""
+    return Path(out) / "policies" / f"{checkpoint_name(iteration)}.pt"
+
+
 def save_policy(out: Path, actor, config: DQNConfig, perception, world: str, half: bool = False,
                 path: Path | None = None) -> Path:
     """Write a self-contained policy: control weights, their config, the perception checkpoint.

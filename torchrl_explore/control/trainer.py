@@ -18,6 +18,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from . import run_folder
 from .checkpointer import Checkpointer
 from .collection import WorkerError, iter_frames
 from .evaluator import Evaluator
@@ -69,7 +70,8 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
         learner: the loss of a batch and the gradient step on it.
         greedy: the epsilon-greedy module (annealed by the frames collected).
         evaluator: the Q-value set and the greedy tests (Figs. 5 and 6).
-        checkpointer: saves every part every ``checkpoint_every`` iterations.
+        checkpointer: saves every part every ``checkpoint_every`` iterations (and with
+            ``keep_policies`` the policy file of each checkpoint).
         state: where the run stands (a new one, or what the checkpointer restored).
         on_iteration: called with the iteration number at the end of each iteration.
 
@@ -119,6 +121,8 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
                     for phase, seconds in timings.seconds.items():
                         log(f"time/{phase}", seconds, it)
                     log.flush()
+                    if config.keep_policies:  # before the checkpoint: a run killed between the two redoes both
+                        evaluator.save_policy(run_folder.kept_policy_path(run.out, it), half=True)
                     checkpointer.save(state)
             bar.update(it - before)
             if on_iteration is not None:
