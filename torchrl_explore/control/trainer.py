@@ -69,9 +69,9 @@ def train_loop(run: Run, *, collector, buffer, learner: Learner, greedy, evaluat
         buffer: the replay buffer.
         learner: the loss of a batch and the gradient step on it.
         greedy: the epsilon-greedy module (annealed by the frames collected).
-        evaluator: the Q-value set and the greedy tests (Figs. 5 and 6).
-        checkpointer: saves every part every ``checkpoint_every`` iterations (and with
-            ``keep_policies`` the policy file of each checkpoint).
+        evaluator: the Q-value set and the greedy tests (Figs. 5 and 6); it writes the policy
+            files (``policy.pt``, and with ``keep_policies`` each checkpoint's).
+        checkpointer: saves every part every ``checkpoint_every`` iterations.
         state: where the run stands (a new one, or what the checkpointer restored).
         on_iteration: called with the iteration number at the end of each iteration.
 
