@@ -13,6 +13,7 @@ import torch
 
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
+from torchrl_explore.control.recipe import parse_overrides
 from torchrl_explore.envs import EnvConfig
 from torchrl_explore.perception.checkpoint import SHIPPED_SYMMETRIC_PERCEPTION, save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
@@ -92,6 +93,19 @@ def test_recipe_rejects_unknown_options(tmp_path):
         result = _run(RECIPES / "straight_corridor.py", "--set", memory, "--workers", "2", "--out", tmp_path / "x")
         assert result.returncode == 2 and "last_action and history need the policy's memory where the env steps" in result.stderr
         assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("pair, message", [
+    ("keep_policies=yes", "DQNConfig.keep_policies must be true or false, got 'yes'"),
+    ("lr=fast", "DQNConfig.lr must be a number, got 'fast'"),
+    ("iterations=1.5", "DQNConfig.iterations must be a whole number, got 1.5"),
+    ("double_dqn=1", "DQNConfig.double_dqn must be true or false, got 1"),
+    ("hidden=[64,64.5,32]", r"DQNConfig.hidden must be a list of whole numbers, got \(64, 64.5, 32\)"),
+    ("optimizer=3", "DQNConfig.optimizer must be a string, got 3"),
+])
+def test_a_set_value_of_the_wrong_kind_is_refused_naming_the_option(pair, message):
+    with pytest.raises(ValueError, match=message):
+        preset("explorer", **parse_overrides([pair]))
 
 
 def test_a_bad_env_option_is_refused_by_the_config_itself():

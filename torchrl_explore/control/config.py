@@ -126,6 +126,9 @@ class DQNConfig:
     """Overrides of the env's :class:`~torchrl_explore.envs.EnvConfig` (e.g. {"start": "route"})."""
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):
+            if f.name not in ("history", "state_pool", "env"):  # checked below, each by its own rule
+                _check_type(f.name, getattr(self, f.name), f.type)
         _check_choice("optimizer", self.optimizer, ("sgd", "adam"))
         _check_choice("loss", self.loss, ("caffe_l2", "l2", "smooth_l1"))
         if self.double_dqn and self.target_update <= 0:
@@ -138,7 +141,7 @@ class DQNConfig:
         if self.mirror_symmetric and self.finetune_perception:
             raise ValueError("DQNConfig: mirror_symmetric needs frozen features (the fine-tuned CNN's kernels "
                              "would not stay symmetric), not finetune_perception")
-        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
+        if self.n_steps < 1:
             raise ValueError(f"DQNConfig.n_steps must be a whole number >= 1, got {self.n_steps!r}")
         object.__setattr__(self, "history", check_history_steps(self.history))  # a list from config.json
         if self.history and self.finetune_perception:
@@ -190,6 +193,24 @@ def _check_env_options(options) -> None:
         EnvConfig(**options)
     except (TypeError, ValueError) as e:
         raise ValueError(f"DQNConfig.env: {e}") from e
+
+
+_TYPE_CHECKS = {
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "a whole number"),
+    "float": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(
+        isinstance(x, int) and not isinstance(x, bool) for x in v), "a list of whole numbers"),
+}
+
+
+def _check_type(name: str, value: Any, annotation: str) -> None:
+    """Refuse a value of the wrong kind, naming the field: a ``--set`` value that is not JSON
+    arrives as a string (``keep_policies=yes``), which Python would otherwise take as true."""
+    accepts, kind = _TYPE_CHECKS[annotation]
+    if not accepts(value):
+        raise ValueError(f"DQNConfig.{name} must be {kind}, got {value!r}")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
