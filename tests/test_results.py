@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from torchrl_explore.cli import main as cli_main
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor
-from torchrl_explore.control.results import markdown_table, own_world, policy_group, summarise
+from torchrl_explore.control.results import file_labels, markdown_table, own_world, policy_group, summarise
 from torchrl_explore.control.shipped import SHIPPED_POLICIES, policy_path, shipped_policy_names
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
@@ -290,3 +291,16 @@ def test_trace_expert_follows_the_rule_of_the_policys_training_labels(tmp_path, 
         near_band = [abs(abs(own.heading_error(r[1:4])) - own.config.dead_band) < 1e-3 for r in rows]
         assert all(r[-1] == own.act(r[1:4]) or edge for r, edge in zip(rows, near_band))
         assert sum(r[-1] != other.act(r[1:4]) for r in rows) >= 3  # the two rules differ here: the check can fail
+
+
+def test_policies_of_one_file_name_get_files_of_their_own(tmp_path):
+    assert file_labels(["runs/x/circular-s0.pt", "runs/y/complex-s0.pt"]) == {
+        "runs/x/circular-s0.pt": "circular-s0", "runs/y/complex-s0.pt": "complex-s0"}  # today's names
+    for run in ("a", "b/c"):
+        (tmp_path / run).mkdir(parents=True)
+        shutil.copy(policy_path("explorer"), tmp_path / run / "policy.pt")
+    assert cli_main(["evaluate", "--policy", str(tmp_path / "a" / "policy.pt"), str(tmp_path / "b/c/policy.pt"),
+                     "--world", "circular_corridor", "--episodes", "1", "--max-steps", "3", "--backend", "batched",
+                     "--trace", str(tmp_path / "trace")]) == 0
+    assert sorted(p.name for p in (tmp_path / "trace").iterdir()) == [
+        "a-policy-circular_corridor.csv", "b-c-policy-circular_corridor.csv"]

@@ -260,10 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--markdown", help="write the results table here")
     ev.add_argument("--plot", metavar="DIR", help="draw each policy's episodes over each world's map into DIR")
     ev.add_argument("--trace", metavar="DIR",
-                    help="write every step of each policy's episodes in each world into DIR/<policy>-<world>.csv: "
-                         "pose, nearest depth, command, the three Q-values and the expert teleoperator's command "
-                         "there, by the rule of the policy's training labels (where an episode left the expert's "
-                         "line, and whether its Q-values saw the end coming)")
+                    help="write every step of each policy's episodes in each world into DIR/<policy>-<world>.csv "
+                         "(<policy>: its file name, or its path where two policies share one): pose, nearest "
+                         "depth, command, the three Q-values and the expert teleoperator's command there, by the "
+                         "rule of the policy's training labels (where an episode left the expert's line, and "
+                         "whether its Q-values saw the end coming)")
     ev.add_argument("--threads", type=int, default=1,
                     help="torch threads (default 1: one frame at a time gains nothing from more, and "
                          "spinning threads cost a lot where other jobs share the CPU)")

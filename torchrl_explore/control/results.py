@@ -62,8 +62,10 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
     if backend not in ("pybullet", "batched"):
         raise ValueError(f"backend must be pybullet or batched, got {backend!r}")
     run_episodes = run_batched_episodes if backend == "batched" else None
+    policies = [policy_path(p) for p in policies]
+    labels = file_labels(policies)
     reports = []
-    for policy in map(policy_path, policies):
+    for policy in policies:
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
             report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,
@@ -73,11 +75,22 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
                 report["world"] = RANDOM_WORLDS
             if draw:
-                _draw_episodes(report, load_world(world), Path(plot_dir) / f"{Path(policy).stem}-{report['world']}.png")
+                _draw_episodes(report, load_world(world), Path(plot_dir) / f"{labels[policy]}-{report['world']}.png")
             if trace_dir is not None:
-                _write_trace(report, Path(trace_dir) / f"{Path(policy).stem}-{report['world']}.csv")
+                _write_trace(report, Path(trace_dir) / f"{labels[policy]}-{report['world']}.csv")
             reports.append(report)
     return reports
+
+
+def file_labels(policies: list) -> dict:
+    """Each policy's name in the files of ``--plot`` and ``--trace``: its file name's stem, or,
+    where two policies share one (``runs/a/policy.pt``, ``runs/b/policy.pt``), its path from the
+    policies' common folder (``a-policy``), so that no policy's files overwrite another's."""
+    paths = {policy: Path(policy).resolve() for policy in policies}
+    if len({path.stem for path in paths.values()}) == len(set(paths.values())):
+        return {policy: path.stem for policy, path in paths.items()}
+    common = Path(os.path.commonpath([path.parent for path in paths.values()]))
+    return {policy: "-".join(path.relative_to(common).with_suffix("").parts) for policy, path in paths.items()}
 
 
 def _draw_episodes(report: dict, world, path: Path) -> None:
@@ -155,4 +168,4 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["evaluate_many", "markdown_table", "own_world", "policy_group", "summarise"]
+__all__ = ["evaluate_many", "file_labels", "markdown_table", "own_world", "policy_group", "summarise"]
