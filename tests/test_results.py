@@ -14,7 +14,7 @@ from torchrl_explore.cli import main as cli_main
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor
-from torchrl_explore.control.results import file_labels, markdown_table, own_world, policy_group, summarise
+from torchrl_explore.control.results import file_labels, goal_interval, markdown_table, own_world, policy_group, summarise
 from torchrl_explore.control.shipped import SHIPPED_POLICIES, policy_path, shipped_policy_names
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
@@ -54,9 +54,22 @@ def test_summary_is_mean_and_std_over_seeds_of_each_seeds_mean():
     dead_end = rows["h", "dead_end"]
     assert dead_end["goal"] == (1, 2) and dead_end["goal_name"] == "reached end"
     table = markdown_table(summarise(reports))
-    assert ("| g | ring | 3 | 10 ± 4 | 9 ± 1 | 0.3 ± 0.5 | 3/6 survived 10 steps, no circling | 2 "
+    assert ("| g | ring | 3 | 10 ± 4 | 9 ± 1 | 0.3 ± 0.5 | 3/6 survived 10 steps, no circling (95%: 19%-81%) | 2 "
             "| 2 circling, 1 min_depth |") in table
-    assert "| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end | 0 | 1 min_depth |" in table
+    assert ("| h | dead_end | 1 | -32 ± 0 | 18 ± 0 | 0.0 ± 0.0 | 1/2 reached end (95%: 9%-91%) | 0 "
+            "| 1 min_depth |") in table
+
+
+def test_goal_interval_is_wilsons():
+    z2 = 1.96 ** 2
+    assert goal_interval(0, 5) == pytest.approx((0.0, z2 / (5 + z2)))  # none met: the closed form at 0
+    assert goal_interval(5, 5) == pytest.approx((5 / (5 + z2), 1.0))
+    assert goal_interval(3, 5) == pytest.approx((0.2307, 0.8824), abs=1e-4)  # Wilson's tables
+    assert goal_interval(20, 45) == pytest.approx((0.3094, 0.5882), abs=1e-4)
+    low, high = goal_interval(3, 50)
+    assert low < 3 / 50 < high and high - low < goal_interval(3, 5)[1] - goal_interval(3, 5)[0]
+    with pytest.raises(ValueError, match="at least one episode"):
+        goal_interval(0, 0)
 
 
 @pytest.fixture(scope="module")

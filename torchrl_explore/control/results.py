@@ -140,11 +140,26 @@ def summarise(reports: list[dict]) -> list[dict]:
             "score": stat(lambda e: e["score"]), "steps": stat(lambda e: e["steps"]),
             "laps": stat(lambda e: e["laps"]),
             "goal": (outcomes.count(GOAL), len(outcomes)),
+            "goal_interval": goal_interval(outcomes.count(GOAL), len(outcomes)),
             "circling": outcomes.count(CIRCLING),
             "goal_name": "survived" if loop else "reached end",
             "failures": _failures([o for o in outcomes if o != GOAL]),
         })
     return table
+
+
+def goal_interval(goals: int, episodes: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95% Wilson score interval of the chance that an episode meets the goal, from ``goals``
+    of ``episodes``: 5 episodes that all meet it say only that the chance is over 57%, and
+    3 of 5 that it lies between 23% and 88%, so two rows of a few episodes seldom differ by more
+    than their draws. (Wilson's rather than the normal approximation's: it stays inside [0, 1]
+    and is not zero-width at 0 or all goals.)"""
+    if episodes < 1:
+        raise ValueError(f"goal_interval needs at least one episode, got {episodes}")
+    p, z2 = goals / episodes, z * z / episodes
+    centre = (p + z2 / 2) / (1 + z2)
+    half = z * math.sqrt(p * (1 - p) / episodes + z2 / (4 * episodes)) / (1 + z2)
+    return max(centre - half, 0.0), min(centre + half, 1.0)
 
 
 def _failures(outcomes: list[str]) -> str:
@@ -161,11 +176,12 @@ def markdown_table(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s, d=0: f"{s[0]:.{d}f} ± {s[1]:.{d}f}"  # noqa: E731
-        goal = f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}" + (f" {r['max_steps']} steps, no circling"
-                                                                    if r["loop"] else "")
+        low, high = r["goal_interval"]
+        goal = (f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}"
+                + (f" {r['max_steps']} steps, no circling" if r["loop"] else "") + f" (95%: {low:.0%}-{high:.0%})")
         lines.append(f"| {r['group']} | {r['world']} | {r['seeds']} | {cell(r['score'])} | {cell(r['steps'])} "
                      f"| {cell(r['laps'], 1)} | {goal} | {r['circling']} | {r['failures']} |")
     return "\n".join(lines)
 
 
-__all__ = ["evaluate_many", "file_labels", "markdown_table", "own_world", "policy_group", "summarise"]
+__all__ = ["evaluate_many", "file_labels", "goal_interval", "markdown_table", "own_world", "policy_group", "summarise"]
