@@ -86,13 +86,15 @@ def seed_policies(tmp_path_factory):
     return paths
 
 
-def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_policies, tmp_path):
+def test_evaluate_command_writes_the_table_for_the_policies_own_world(seed_policies, tmp_path, capsys):
     assert own_world(seed_policies[0]) == "straight_corridor"
     out = tmp_path / "table.md"
     assert cli_main(["evaluate", "--policy", *map(str, seed_policies), "--episodes", "2", "--max-steps", "4",
                      "--markdown", str(out), "--plot", str(tmp_path / "pictures")]) == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 3 and lines[2].startswith("| straight-tuned | straight_corridor | 2 |")
+    assert "0/4 reached end (95%: 0%-49%)" in lines[2]  # 4 steps cannot reach the end
+    assert capsys.readouterr().out.count("0/2 met the goal (95%: 0%-66%)") == 2  # each policy's line
     for seed in (0, 1):
         assert (tmp_path / "pictures" / f"straight-tuned-s{seed}-straight_corridor.png").read_bytes()[:4] == b"\x89PNG"
 

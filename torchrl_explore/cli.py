@@ -78,7 +78,7 @@ def _evaluate(args) -> None:
 
     import torch
 
-    from .control.results import evaluate_many, markdown_table, summarise
+    from .control.results import evaluate_many, goal_interval, markdown_table, summarise
     from .fileio import write_text
 
     torch.set_num_threads(args.threads)
@@ -91,9 +91,10 @@ def _evaluate(args) -> None:
             print(f"  episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
                   f"distance {ep['distance']:.2f} m, progress {ep['progress']:.2f} m, laps {ep['laps']}, "
                   f"{ep['outcome']}")
-        goals = sum(ep["outcome"] == "goal" for ep in report["episodes"])
+        goals, episodes = sum(ep["outcome"] == "goal" for ep in report["episodes"]), len(report["episodes"])
+        low, high = goal_interval(goals, episodes)
         print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
-              f"{goals}/{len(report['episodes'])} met the goal")
+              f"{goals}/{episodes} met the goal (95%: {low:.0%}-{high:.0%})")
         if "trace" in report:
             print(f"  wrote {report['trace']}")
     table = markdown_table(summarise(reports))
