@@ -14,7 +14,8 @@ from torchrl_explore.cli import main as cli_main
 from torchrl_explore.control import run_folder
 from torchrl_explore.control.config import preset
 from torchrl_explore.control.network import make_actor
-from torchrl_explore.control.results import file_labels, goal_interval, markdown_table, own_world, policy_group, summarise
+from torchrl_explore.control.results import (file_labels, goal_interval, markdown_table, own_world, policy_group,
+                                             summarise)
 from torchrl_explore.control.shipped import SHIPPED_POLICIES, policy_path, shipped_policy_names
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
