@@ -195,13 +195,16 @@ def _check_env_options(options) -> None:
         raise ValueError(f"DQNConfig.env: {e}") from e
 
 
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)  # JSON's true is an int to Python
+
+
 _TYPE_CHECKS = {
     "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "a whole number"),
-    "float": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    "int": (_is_whole, "a whole number"),
+    "float": (lambda v: _is_whole(v) or isinstance(v, float), "a number"),
     "str": (lambda v: isinstance(v, str), "a string"),
-    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(
-        isinstance(x, int) and not isinstance(x, bool) for x in v), "a list of whole numbers"),
+    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(map(_is_whole, v)), "a list of whole numbers"),
 }
 
 

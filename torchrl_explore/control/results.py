@@ -140,7 +140,6 @@ def summarise(reports: list[dict]) -> list[dict]:
             "score": stat(lambda e: e["score"]), "steps": stat(lambda e: e["steps"]),
             "laps": stat(lambda e: e["laps"]),
             "goal": (outcomes.count(GOAL), len(outcomes)),
-            "goal_interval": goal_interval(outcomes.count(GOAL), len(outcomes)),
             "circling": outcomes.count(CIRCLING),
             "goal_name": "survived" if loop else "reached end",
             "failures": _failures([o for o in outcomes if o != GOAL]),
@@ -176,7 +175,7 @@ def markdown_table(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cell = lambda s, d=0: f"{s[0]:.{d}f} ± {s[1]:.{d}f}"  # noqa: E731
-        low, high = r["goal_interval"]
+        low, high = goal_interval(*r["goal"])
         goal = (f"{r['goal'][0]}/{r['goal'][1]} {r['goal_name']}"
                 + (f" {r['max_steps']} steps, no circling" if r["loop"] else "") + f" (95%: {low:.0%}-{high:.0%})")
         lines.append(f"| {r['group']} | {r['world']} | {r['seeds']} | {cell(r['score'])} | {cell(r['steps'])} "
