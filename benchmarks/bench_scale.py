@@ -70,7 +70,7 @@ def measure(backend: str, workers: int, envs_per_worker: int, steps: int, world:
                     test_max_steps=5, checkpoint_every=steps, eval_states=4)
     policy, _ = make_exploration_policy(make_actor(config.hidden), config)
     make_env = TrainEnv(run_folder.env_world(world_specs(world)), None, config.env)
-    env = make_env() if scale.exact_resume else None
+    env = make_env() if scale.in_process else None
     if env is not None:
         env.set_seed(0)
     collector = make_collector(make_env, policy, scale, env=env, seed=0, init_random_frames=0, device="cpu")

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from torchrl_explore.control import (
-    Checkpointer, Evaluator, Learner, TrainEnv, TrainState, errors_as_exit, finish, make_buffer,
+    Checkpointer, Evaluator, Learner, RunningEpisodes, TrainEnv, TrainState, errors_as_exit, finish, make_buffer,
     make_collector, make_exploration_policy, make_loss, make_optimizer, open_run, perception_net, simulator_seed,
     train_loop,
 )
@@ -66,16 +66,18 @@ def main(argv=None, on_iteration=None):
     # The paper's evaluation: Q-values of a fixed state set, greedy test episodes, best weights.
     evaluator = Evaluator(run.out, actor, config, run.env_world, run.perception, run.name, run.seed)
 
-    # Checkpoints hold every part above; a resumed run restores them all before collecting.
-    checkpointer = Checkpointer(run.out, buffer=buffer, env=env if scale.exact_resume else None, parts=dict(
+    # Checkpoints hold every part above and, with the simulators in this process, their running
+    # episodes; a resumed run restores them all before collecting.
+    episodes = RunningEpisodes(env, learner.n_step) if env is not None else None
+    checkpointer = Checkpointer(run.out, buffer=buffer, episodes=episodes, parts=dict(
         actor=actor, loss=loss_module, optimizer=optimizer, scheduler=scheduler, greedy=greedy, evaluation=evaluator))
     state = checkpointer.restore() if run.resumed else TrainState()
-    state.start_episodes(scale.simulators, keep=scale.exact_resume)
+    state.start_episodes(scale.simulators, keep=checkpointer.episodes_restored)
 
     # Collector: one simulator here, N worker processes, or Ray collectors (--workers, --ray).
-    collector = make_collector(make_env, policy, scale, env=env, seed=simulator_seed(run.seed, scale, state.iteration),
+    collector = make_collector(make_env, policy, scale, env=env, seed=simulator_seed(run.seed, state.iteration),
                                device=run.device, init_random_frames=max(config.learning_starts - state.iteration, 0))
-    checkpointer.restore_rng()  # after the collector, which draws while it sets up
+    checkpointer.attach(collector)  # after the collector, whose first reset and draws a resumed run undoes
 
     result = train_loop(run, collector=collector, buffer=buffer, learner=learner, greedy=greedy,
                         evaluator=evaluator, checkpointer=checkpointer, state=state, on_iteration=on_iteration)

@@ -111,6 +111,41 @@ def test_seeded_and_deterministic():
     assert not torch.equal(a["info", "pose"], run(4)["info", "pose"])
 
 
+def test_running_episodes_resume_bit_for_bit_in_a_fresh_env():
+    """``get_state`` mid-run, ``restore_on_next_reset`` on a new env (as a resumed run's collector
+    builds it): its first reset gives the saved frames, and every step after, resets included
+    (the generator, the crash flags), is the first env's."""
+    def make():
+        return BatchedCorridorEnv(["complex_world", "random"], num_envs=4, start="route", random_pool=6,
+                                  seed=3, hard_worlds=0.5, no_progress_steps=6)
+
+    actions = torch.tensor([[1, 0, 2, 1], [0, 0, 1, 2], [1, 1, 1, 1]] * 6)
+    a = make()
+    td = a.reset()
+    for action in actions[:7]:
+        td["action"] = action
+        _, td = a.step_and_maybe_reset(td)
+    a.crashed[:] = False
+    a.crashed[-1] = True  # what hard_worlds draws from: the flags go on too
+    state = a.get_state()
+    b = make()
+    b.set_seed(99)  # another generator, as a new run's
+    b.restore_on_next_reset(state)
+    td_b = b.reset()
+    assert torch.equal(td_b["depth"], td["depth"]) and torch.equal(td_b["info", "pose"], td["info", "pose"])
+    ended = 0
+    for action in actions[7:]:
+        td["action"], td_b["action"] = action, action
+        out_a, td = a.step_and_maybe_reset(td)
+        out_b, td_b = b.step_and_maybe_reset(td_b)
+        assert torch.equal(out_a["next", "depth"], out_b["next", "depth"])
+        assert torch.equal(td["info", "pose"], td_b["info", "pose"]) and torch.equal(td["info", "world"], td_b["info", "world"])
+        ended += int(out_a["next", "done"].sum())
+    assert ended > 0 and torch.equal(a.crashed, b.crashed)  # new episodes were drawn alike
+    with pytest.raises(ValueError, match="saved episodes are of 4 robots in 7 worlds; this env has 2 in 7"):
+        BatchedCorridorEnv(["complex_world", "random"], num_envs=2, random_pool=6).restore_on_next_reset(state)
+
+
 def test_random_worlds_come_from_the_generator_pool():
     env = BatchedCorridorEnv("random", num_envs=16, random_pool=5, start="route")
     worlds = set()

@@ -14,7 +14,9 @@ import torch
 from conftest import assert_same_run, train
 
 from torchrl_explore import fileio
+from torchrl_explore.control.collection import Scale
 from torchrl_explore.control.config import preset
+from torchrl_explore.control.recipe import recipe_argv
 from torchrl_explore.perception.checkpoint import save_checkpoint
 from torchrl_explore.perception.model import PerceptionNet
 
@@ -49,13 +51,11 @@ def wrapped_reference(tmp_path_factory, perception):
     return _reference(tmp_path_factory, perception, WRAPPED)
 
 
-def _killed_run(run: Path, perception: str, config: dict, kill_at: int) -> None:
+def _killed_run(run: Path, perception: str, config: dict, kill_at: int, preset_name: str = "paper",
+                world: str = "circular_corridor", scale: Scale | None = None) -> None:
     """The recipe as a user runs it, SIGKILLed at its ``kill_at``-th crash point."""
-    args = [f"{k}={list(v) if isinstance(v, tuple) else v}".replace(" ", "") for k, v in config.items() if k != "iterations"]
-    cmd = [sys.executable, str(RECIPE), "--out", str(run), "--seed", "3", "--perception", perception, "--no-plots",
-           "--no-progress", "--threads", "1", "--iterations", str(config["iterations"])]
-    for arg in args:
-        cmd += ["--set", arg]
+    argv = recipe_argv(preset(preset_name, **config), world, run, seed=3, perception=perception, scale=scale)
+    cmd = [sys.executable, str(RECIPE), *argv]
     env = dict(os.environ, **{fileio.KILL_AT_WRITE: str(kill_at)})
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == -9, f"not killed at crash point {kill_at}: {result.stderr[-1500:]}"
@@ -99,6 +99,39 @@ def test_killed_at_every_crash_point_of_a_run_resumes_to_the_same_run(tmp_path, 
 @pytest.mark.parametrize("point", [2])
 def test_killed_after_the_buffer_wrapped_resumes_to_the_same_run(tmp_path, perception, wrapped_reference, point):
     _kill_resume_compare(tmp_path, perception, wrapped_reference, WRAPPED, 3 * POINTS_PER_CHECKPOINT + point)
+
+
+MEMORY = {**TINY, "last_action": True, "history": (2, 4), "n_steps": 3}  # what the policy remembers, and the window
+
+
+@pytest.mark.parametrize("layout", ["pybullet", "batched"])
+def test_a_killed_run_with_memory_resumes_to_the_same_run(tmp_path, perception, layout):
+    """The running episodes go on where they were: the simulator's (every robot's on the batched
+    backend, with its generator), the last command and the frames behind the history, and the
+    n-step window's last frames, whose transitions the killed run had not stored yet."""
+    scale = Scale(backend="batched", envs=4, updates_per_batch=2, random_pool=3) if layout == "batched" else None
+    config, world = (({**MEMORY, "expert_margin": 1.0}, "random") if scale else (MEMORY, "circular_corridor"))
+    reference = tmp_path / "reference"
+    train(preset("tuned", **config), world, reference, seed=3, perception=perception, scale=scale)
+    run = tmp_path / "killed"
+    _killed_run(run, perception, config, POINTS_PER_CHECKPOINT + 6, preset_name="tuned", world=world, scale=scale)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        train(None, None, run, resume=True)
+    assert_same_run(run, reference)
+
+
+def test_a_checkpoint_of_an_earlier_version_resumes_its_pybullet_episode(tmp_path, perception, reference):
+    """Before the memory transforms, a checkpoint held the pybullet episode alone (under "env"):
+    such a run folder still resumes bit for bit."""
+    run = tmp_path / "earlier"
+    _killed_run(run, perception, TINY, POINTS_PER_CHECKPOINT + 7)  # right after the 2nd checkpoint
+    path = run / "checkpoints" / "it_000020" / "state.pt"
+    payload = torch.load(path, weights_only=True)
+    payload["env"] = payload.pop("episodes")["simulator"]
+    torch.save(payload, path)
+    train(None, None, run, resume=True)
+    assert_same_run(run, reference)
 
 
 def test_an_orphan_delta_does_not_break_a_second_resume(tmp_path, perception, reference):

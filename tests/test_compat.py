@@ -51,6 +51,30 @@ def test_gym_env_of_finds_the_corridor_env_inside_a_transformed_env():
         env.close()
 
 
+def test_collector_carrier_is_what_the_policy_gets_next():
+    from torchrl.collectors import Collector
+    from torchrl.envs import LastAction
+
+    env = TransformedEnv(make_gym_env("straight_corridor"), LastAction(out_keys=["last"], default=3))
+    seen = []
+
+    def policy(td):
+        seen.append(td["last"].clone())
+        return td.set("action", torch.tensor(2))
+
+    collector = Collector(env, policy, frames_per_batch=2, total_frames=-1, trust_policy=True)
+    try:
+        next(iter(collector))
+        carrier = compat.collector_carrier(collector)
+        assert carrier["last"].item() == 2 and seen[-2:][0].item() == 3  # at rest first, then the last command
+        carrier["last"] = torch.tensor(0)
+        called = len(seen)
+        next(iter(collector))
+        assert seen[called].item() == 0  # refilled, it is what the policy gets next
+    finally:
+        collector.shutdown()
+
+
 def test_pool_inboxes_and_processes_of_an_async_env_pool():
     pool = AsyncEnvPool([functools.partial(make_gym_env, "straight_corridor")] * 2, backend="multiprocessing",
                         exchange="shm", envs_per_worker=2)

@@ -193,6 +193,41 @@ def test_n_step_returns_sum_the_next_rewards_and_stop_at_a_crash():
     assert n_step(_steps(8, robots=1)) is None
 
 
+def test_n_step_returns_of_one_tensordict_written_in_place_are_those_of_copies():
+    """The collector hands out the same tensordict every batch (``return_same_td``), writing the
+    next batch into it: the window must hold copies. It once held the first frame itself, so the
+    run's first transition got the second frame's state."""
+    from torchrl_explore.control.replay import NStepReturns
+
+    same, copies = NStepReturns(3, 0.5), NStepReturns(3, 0.5)
+    shared = _steps(0)
+    for t in range(6):
+        shared.update_(_steps(t, crash_at=3))
+        a, b = same(shared), copies(_steps(t, crash_at=3))
+        assert (a is None) == (b is None) and (a is None or (a == b).all())
+        if t == 3:  # the first output
+            assert a["obs"].tolist() == [0.0, 0.0]  # the first transition is the first frame's
+
+
+def test_n_step_window_saved_and_loaded_gives_the_same_transitions():
+    """A checkpoint's window (its last frames) put into a new NStepReturns: the transitions that
+    follow are those of the one that never stopped."""
+    from torchrl_explore.control.replay import NStepReturns
+
+    for stop in (1, 2, 5):  # before the window is full, just full, long after
+        going, resumed = NStepReturns(3, 0.5), NStepReturns(3, 0.5)
+        for t in range(stop):
+            going(_steps(t, crash_at=3))
+        state = going.state_dict()
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        buffer.seek(0)
+        resumed.load_state_dict(torch.load(buffer, weights_only=True))
+        for t in range(stop, 9):
+            a, b = going(_steps(t, crash_at=3)), resumed(_steps(t, crash_at=3))
+            assert (a is None) == (b is None) and (a is None or (a == b).all()), (stop, t)
+
+
 def test_n_step_targets_are_what_the_dqn_loss_bootstraps_from():
     """TorchRL's TD(0) estimator raises gamma to ``steps_to_next_obs``: y = R + gamma^k max Q(s')."""
     from torchrl_explore.control.config import preset

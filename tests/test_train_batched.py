@@ -44,6 +44,10 @@ def test_a_batched_run_trains_k_steps_per_batch_and_resumes(tmp_path, perception
     # layout (batched, 8 robots) comes from config.json, as none is given
     assert train(None, None, run, resume=True, iterations=60).iterations == 60
     assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [56, 60]
+    # resumed with another number of robots: the saved episodes do not fit, new ones start
+    more = Scale(backend="batched", envs=6, updates_per_batch=3)
+    assert train(None, None, run, resume=True, iterations=72, scale=more).iterations == 72
+    assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [66, 72]
 
 
 def test_batched_options_are_checked_before_any_run_folder(tmp_path):

@@ -12,6 +12,7 @@ from torchrl.envs.transforms.utils import _set_missing_tolerance as set_missing_
 
 __all__ = [
     "apply_to_composite",
+    "collector_carrier",
     "gym_env_of",
     "pool_inboxes",
     "pool_processes",
@@ -44,3 +45,10 @@ def gym_env_of(env):
     """The gymnasium env (unwrapped) inside a TorchRL ``GymEnv``, possibly transformed."""
     base = getattr(env, "base_env", env)
     return base._env.unwrapped
+
+
+def collector_carrier(collector):
+    """The tensordict a single-process ``Collector`` hands the policy at its next step (the last
+    step's next state, reset where an episode ended). Its ``state_dict`` leaves it out (runtime
+    env state), so a checkpoint that continues the running episodes saves and refills it."""
+    return collector._carrier

@@ -99,8 +99,8 @@ class BatchedCorridorEnv(EnvBase):
     pool world: the idea of prioritised level replay (Jiang et al., 2021), in its simplest form.
     A uniform pool gives the worlds a policy already drives as many episodes as those it crashes
     in; the rare hard ones (sharp corners, narrow corridors) get few. The flags are this env's
-    own (a new env, or a resumed run, starts with every world unvisited) and kept only while
-    ``hard_worlds`` > 0; 0 draws uniformly.
+    own (a new env starts with every world unvisited; :meth:`get_state` holds them, so a resumed
+    run's go on) and kept only while ``hard_worlds`` > 0; 0 draws uniformly.
 
     Raises:
         ValueError: ``num_envs`` < 1, a device that does not exist, ``hard_worlds`` outside
@@ -165,6 +165,7 @@ class BatchedCorridorEnv(EnvBase):
         self._rng.manual_seed(seed)
         self._make_specs(num_envs, len(self.worlds))
         self._state = self._empty_state(num_envs)
+        self._pending_state: dict | None = None  # restore_on_next_reset's
 
     # -- specs and state ------------------------------------------------------------------------
     def _make_specs(self, n: int, worlds: int) -> None:
@@ -209,6 +210,9 @@ class BatchedCorridorEnv(EnvBase):
         n = self.batch_size[0]
         mask = None if tensordict is None else tensordict.get("_reset", None)
         which = torch.arange(n, device=self.device) if mask is None else torch.nonzero(mask.reshape(n))[:, 0]
+        if self._pending_state is not None and which.numel() == n:  # a collector built anew picks up a killed run
+            self._restore(self._pending_state)
+            self._pending_state, which = None, which[:0]
         st = self._state
         if which.numel():
             world = self._draw_worlds(which.numel())
@@ -234,6 +238,33 @@ class BatchedCorridorEnv(EnvBase):
         if bool(((action < 0) | (action > 2)).any()):
             raise ValueError(f"actions must be 0 (left), 1 (forward) or 2 (right), got {sorted(set(action.tolist()))}")
         return self._advance(self._move(action), action)
+
+    # -- saving and resuming the running episodes -----------------------------------------------
+    def get_state(self) -> dict:
+        """Every robot's running episode, the pool's crash flags and the env's RNG: what a resumed
+        run needs to go on bit for bit. Tensors on the CPU, so it fits a ``weights_only`` checkpoint."""
+        return {"robots": {key: value.to("cpu", copy=True) for key, value in self._state.items()},
+                "crashed": self.crashed.to("cpu", copy=True), "rng": self._rng.get_state()}
+
+    def restore_on_next_reset(self, state: dict) -> None:
+        """Make the next reset of every robot (a collector's first) resume ``state`` (from
+        :meth:`get_state`) instead of starting new episodes, as the pybullet env's method does.
+
+        Raises:
+            ValueError: ``state`` is of another number of robots, worlds or camera.
+        """
+        robots, mine = state["robots"], self._empty_state(self.batch_size[0])
+        wrong = [key for key in mine if key not in robots or robots[key].shape != mine[key].shape]
+        if wrong or state["crashed"].shape != self.crashed.shape:
+            raise ValueError(f"the saved episodes are of {robots['pose'].shape[0]} robots in "
+                             f"{state['crashed'].numel()} worlds; this env has {self.batch_size[0]} in "
+                             f"{self.crashed.numel()} (entries that differ: {wrong or ['crashed']})")
+        self._pending_state = state
+
+    def _restore(self, state: dict) -> None:
+        self._state = {key: value.to(self.device) for key, value in state["robots"].items()}
+        self.crashed = state["crashed"].to(self.device)
+        self._rng.set_state(state["rng"])
 
     # -- one step: motion, then the rules -------------------------------------------------------
     def _move(self, action: torch.Tensor) -> torch.Tensor:

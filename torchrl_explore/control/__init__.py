@@ -15,6 +15,7 @@
 from .checkpointer import CheckpointError, Checkpointer
 from .collection import Scale, WorkerError, make_collector, simulator_seed
 from .config import PRESETS, DQNConfig, preset
+from .episodes import RunningEpisodes
 from .evaluator import Evaluator
 from .learner import Learner
 from .loss import algorithm1_loss, algorithm1_targets, make_loss
@@ -27,7 +28,7 @@ from .train_env import TrainEnv, perception_net
 from .trainer import TrainResult, train_loop
 
 __all__ = [
-    "PRESETS", "CheckpointError", "Checkpointer", "DQNConfig", "Evaluator", "Learner", "Run", "Scale", "TrainEnv",
+    "PRESETS", "CheckpointError", "Checkpointer", "DQNConfig", "Evaluator", "Learner", "Run", "RunningEpisodes", "Scale", "TrainEnv",
     "TrainResult", "TrainState", "WorkerError", "actor_for", "algorithm1_loss", "algorithm1_targets", "errors_as_exit", "finish",
     "make_actor", "make_buffer", "make_collector", "make_exploration_policy", "make_loss", "make_optimizer",
     "open_run", "perception_net", "preset", "simulator_seed", "train_loop",

@@ -4,7 +4,7 @@ iterations since its last checkpoint.
 
     RUN/checkpoints/latest           name of the newest durable checkpoint
     RUN/checkpoints/it_000300/       state.pt: every part's state dict, the loop's TrainState,
-                                     the RNG states, the replay record
+                                     the RNG states, the replay record, the running episodes
     RUN/replay/delta_*.pt            replay transitions, saved incrementally (replay_checkpoint.py)
 
 A checkpoint is written in this order, each file synced to disk before the next step:
@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..compat import gym_env_of
 from ..fileio import atomic_path, crash_point, remove_temporaries, sync_folder, write_text
 from . import run_folder
+from .episodes import RunningEpisodes
 from .replay_checkpoint import ReplayDeltas
 from .state import TrainState
 
@@ -38,21 +38,22 @@ class CheckpointError(ValueError):
 
 class Checkpointer:
     """The run folder's checkpoints of ``parts`` (anything with ``state_dict``/``load_state_dict``),
-    the replay ``buffer``, the loop's :class:`TrainState`, the RNGs and (``env``) the running episode.
+    the replay ``buffer``, the loop's :class:`TrainState`, the RNGs and the running ``episodes``.
 
     Args:
         out: the run folder.
         parts: name -> stateful object (networks, loss, optimiser, schedule, exploration, evaluation).
         buffer: the replay buffer (saved incrementally).
-        env: the in-process TorchRL env whose running episode a checkpoint holds (the
-            single-process layout), or ``None`` (with workers the episodes start again).
+        episodes: the in-process layouts' running episodes, or ``None`` (with workers or Ray the
+            episodes start again).
     """
 
-    def __init__(self, out: str | Path, *, parts: dict, buffer, env=None):
+    def __init__(self, out: str | Path, *, parts: dict, buffer, episodes: RunningEpisodes | None = None):
         self.out = Path(out)
         self.root = self.out / "checkpoints"
-        self.parts, self.buffer = parts, buffer
-        self.corridor = gym_env_of(env) if env is not None else None
+        self.parts, self.buffer, self.episodes = parts, buffer, episodes
+        self.episodes_restored = False
+        """Whether :meth:`restore` found running episodes that this run's simulators continue."""
         self.deltas = ReplayDeltas(self.out / "replay")
         self._replay_records: dict[str, dict] = {}  # kept checkpoint -> its replay record
         self._torch_rng: torch.Tensor | None = None
@@ -72,7 +73,7 @@ class Checkpointer:
             "replay": replay,
             "torch_rng": torch.get_rng_state(),
             "numpy_rng": _numpy_rng_state(),  # TorchRL's prioritised sampler draws from numpy's global RNG
-            "env": self._episode_state(),
+            "episodes": self.episodes.state_dict() if self.episodes is not None else None,
         }
         with atomic_path(folder / "state.pt", crash_points=True) as tmp:
             torch.save(payload, tmp)
@@ -83,13 +84,6 @@ class Checkpointer:
         self._prune(keep=[folder.name] + ([previous] if previous and previous != folder.name else []))
         crash_point()
         return folder
-
-    def _episode_state(self) -> dict | None:
-        if self.corridor is None:
-            return None  # the episodes run in worker processes and start again on resume
-        state = self.corridor.get_state()
-        state["physics"] = torch.frombuffer(bytearray(state["physics"]), dtype=torch.uint8)
-        return state
 
     def _prune(self, keep: list[str]) -> None:
         """Delete every checkpoint but ``keep``, the deltas they do not need, temporary files."""
@@ -108,9 +102,9 @@ class Checkpointer:
 
     # -- restoring -----------------------------------------------------------------------------
     def restore(self) -> TrainState:
-        """Load the newest readable checkpoint into the parts, the buffer and the numpy RNG; clear
-        what a killed run left behind; returns the loop's state. Call :meth:`restore_rng` once
-        the collector is built.
+        """Load the newest readable checkpoint into the parts, the buffer, the numpy RNG and the
+        running episodes; clear what a killed run left behind; returns the loop's state. Call
+        :meth:`attach` once the collector is built.
 
         Raises:
             CheckpointError: there is no checkpoint, or none that can be read with its replay.
@@ -120,9 +114,12 @@ class Checkpointer:
             part.load_state_dict(payload[part_name])
         self.deltas.load(self.buffer, payload["replay"])
         _set_numpy_rng_state(payload["numpy_rng"])
-        if self.corridor is not None and payload["env"] is not None:  # else the episode starts anew
-            env_state = dict(payload["env"], physics=payload["env"]["physics"].numpy().tobytes())
-            self.corridor.restore_on_next_reset(env_state)
+        saved = payload.get("episodes")  # None: saved with workers or Ray
+        if saved is None and payload.get("env") is not None:  # a version before the memory: the pybullet episode
+            saved = {"backend": "pybullet", "simulator": payload["env"], "transform": None, "carrier": None,
+                     "window": None}
+        if self.episodes is not None and saved is not None:  # else the episodes start anew
+            self.episodes_restored = self.episodes.load_state_dict(saved)
         self._replay_records = {name: payload["replay"]}
         self._torch_rng = payload["torch_rng"]
         state = TrainState.from_dict(payload["state"])
@@ -132,9 +129,12 @@ class Checkpointer:
         self._prune(keep=[name] + self._older_than(name)[:1])
         return state
 
-    def restore_rng(self) -> None:
-        """Set the torch RNG the checkpoint saved (after building the collector, which draws while
-        it sets up); a no-op for a run that did not :meth:`restore`."""
+    def attach(self, collector) -> None:
+        """Checkpoint ``collector``'s running episodes from now on, and after :meth:`restore` put
+        back what building it reset: its next input, the env transforms' memory, the torch RNG
+        (it draws while it sets up)."""
+        if self.episodes is not None:
+            self.episodes.attach(collector)
         if self._torch_rng is not None:
             torch.set_rng_state(self._torch_rng)
             self._torch_rng = None

@@ -3,7 +3,8 @@
 Three layouts, each built on TorchRL's own classes:
 
 - ``workers=1``: one env in this process under a :class:`~torchrl.collectors.Collector` (the
-  paper's loop; a checkpoint holds the running episode, so a resumed run is bit for bit).
+  paper's loop; a checkpoint holds the running episode, so a resumed run is bit for bit); with
+  the batched backend, that env steps ``envs`` robots at once (their episodes checkpointed alike).
 - ``workers=N``: :class:`PoolCollector`: N processes of ``envs_per_worker`` pybullet simulators
   each (TorchRL's :class:`~torchrl.envs.AsyncEnvPool`, shared-memory exchange). Only the
   simulators run there; the frozen CNN and the policy run here, batched over whichever frames
@@ -101,11 +102,6 @@ class Scale:
     def in_process(self) -> bool:
         """Whether the simulators run in this process (one pybullet env, or the batched backend)."""
         return self.workers == 1 and self.ray is None
-
-    @property
-    def exact_resume(self) -> bool:
-        """Whether a checkpoint can hold the running episode (only the in-process pybullet env's)."""
-        return self.in_process and self.backend == "pybullet"
 
     @property
     def simulators(self) -> int:
@@ -251,11 +247,12 @@ def _seeded(make_simulator: Callable[[], EnvBase], seed: int) -> EnvBase:
     return env
 
 
-def simulator_seed(seed: int, scale: Scale, iteration: int) -> int:
-    """The training simulators' seed: the run's. Only the single-process layout's checkpoint
-    holds the running episode; with workers a resumed run starts new episodes, seeded by where
-    it stands, so that they are not the first run's again."""
-    return seed if scale.exact_resume else seed + iteration
+def simulator_seed(seed: int, iteration: int) -> int:
+    """The training simulators' seed: the run's, plus the iterations done. The in-process
+    layouts' checkpoints hold the running episodes; where a resumed run's are not restored (with
+    workers or Ray, or another number of robots) it starts new ones, seeded by where it stands,
+    so that they are not the first run's again."""
+    return seed + iteration
 
 
 def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed: int, init_random_frames: int,
@@ -268,7 +265,7 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
         policy: the exploration policy; the trainer calls ``update_policy_weights_`` after updates.
         scale: the layout.
         env: the in-process env (``make_env()``, already seeded) of the single-process layout.
-        seed: seeds the simulators of the other layouts.
+        seed: seeds the simulators of the other layouts, and the batched backend's robots.
         init_random_frames: random-action frames before the policy acts.
         device: device of the policy and of the collected frames.
     """
@@ -280,7 +277,10 @@ def make_collector(make_env, policy, scale: Scale, *, env: EnvBase | None, seed:
     common = dict(frames_per_batch=scale.envs if scale.backend == "batched" else scale.workers, total_frames=-1,
                   device=device, init_random_frames=init_random_frames)
     if scale.ray is None:
-        if not scale.exact_resume:  # the batched backend: a resumed run starts new episodes
+        # The batched env's seed only reseeds its generator (a restored checkpoint's replaces it at
+        # the collector's first reset); the pybullet env's was seeded by the recipe, and seeding it
+        # again would reset it, ending the episode a checkpoint restores.
+        if scale.backend == "batched":
             env.set_seed(seed)
         # The trainer copies what it keeps of each batch into the replay buffer, so the collector
         # may hand out the same tensordict every time, and no trajectory ids (the loss reads none).

@@ -319,14 +319,11 @@ def load_recipe(world: str):
     return module
 
 
-def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perception=None, resume: bool = False,
-               iterations: int | None = None, scale: Scale | None = None, logger: str | None = None,
-               on_iteration=None, threads: int = 1, progress: bool = False, recipe: str = "straight_corridor",
-               init_policy=None):
-    """Train through a recipe's command line, in this process (what tests and benchmarks call):
-    ``config`` is given as ``--set`` overrides of the paper preset and ``world`` as ``--world``;
-    ``resume`` continues ``out`` (``config`` and ``world`` unused); ``init_policy`` as
-    ``--init-policy``. Returns the TrainResult."""
+def recipe_argv(config: DQNConfig | None, world, out, *, seed: int = 0, perception=None, resume: bool = False,
+                iterations: int | None = None, scale: Scale | None = None, logger: str | None = None,
+                threads: int = 1, progress: bool = False, init_policy=None) -> list[str]:
+    """A recipe's command line for a run (see :func:`run_recipe`): ``config`` as ``--set``
+    overrides of the paper preset, ``world`` as ``--world``, ``resume`` to continue ``out``."""
     argv = ["--no-plots", "--threads", str(threads)] + ([] if progress else ["--no-progress"])
     if resume:
         argv += ["--resume", str(out)]
@@ -349,12 +346,23 @@ def run_recipe(config: DQNConfig | None, world, out, *, seed: int = 0, perceptio
         if scale.backend != "pybullet":
             argv += ["--backend", scale.backend, "--envs", str(scale.envs), "--updates-per-batch",
                      str(scale.updates_per_batch)]
+            for name in ("random_pool", "hard_worlds"):  # where not the default: the recipe's own stays
+                if getattr(scale, name) != getattr(Scale, name):
+                    argv += [f"--{name.replace('_', '-')}", str(getattr(scale, name))]
     if logger is not None:
         argv += ["--logger", logger]
     if init_policy is not None:
         argv += ["--init-policy", str(init_policy)]
-    return load_recipe(recipe).main(argv, on_iteration=on_iteration)
+    return argv
+
+
+def run_recipe(config: DQNConfig | None, world, out, *, recipe: str = "straight_corridor", on_iteration=None,
+               **options):
+    """Train through a recipe's command line, in this process (what tests and benchmarks call):
+    ``recipes/<recipe>.py`` on :func:`recipe_argv`'s command line (``options`` are its keywords).
+    Returns the TrainResult."""
+    return load_recipe(recipe).main(recipe_argv(config, world, out, **options), on_iteration=on_iteration)
 
 
 __all__ = ["DEFAULT_THREADS", "RECIPES", "Run", "build_parser", "errors_as_exit", "finish", "load_recipe",
-           "open_run", "parse_overrides", "run_recipe"]
+           "open_run", "parse_overrides", "recipe_argv", "run_recipe"]

@@ -3,7 +3,9 @@ and the n-step returns folded into transitions on their way in."""
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
+from collections import deque
+
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs.transforms import MultiStepTransform
 
@@ -33,29 +35,49 @@ class NStepReturns:
     Written around the transform because it keeps the done flags of the window's first step
     (torchrl 0.15): a window that runs into a crash would bootstrap from the crash frame. So each
     step's flags also travel under a key the transform moves with the next state, and are put
-    back from there. The window is not checkpointed: a resumed run starts a new one.
+    back from there. A checkpoint holds the window (:meth:`state_dict`), so a resumed run stores
+    the transitions its last frames were waiting for.
     """
 
     def __init__(self, n_steps: int, gamma: float):
+        self.n_steps, self.gamma = n_steps, gamma
         self.transform = MultiStepTransform(n_steps, gamma)
         self.robots: int | None = None
+        self._recent: deque[TensorDictBase] = deque(maxlen=n_steps)  # the transform's window, as it was fed
 
     def __call__(self, frames: TensorDictBase) -> TensorDictBase | None:
         if self.robots is None:
             self.robots = frames.numel()
         if frames.numel() != self.robots:  # a run's last batch, cut to its iterations: the run ends with it
             return None
-        frames = frames.clone(False)
+        frames = frames.clone()  # a copy: the collector writes its next batch into the same tensors
         flags = [key for key in DONE_KEYS if key in frames["next"].keys()]
         for key in flags:
             frames["next", _END + key] = frames["next", key]
-        out = self.transform.inv(frames.reshape(-1, 1))
+        frames = frames.reshape(-1, 1)
+        self._recent.append(frames)
+        out = self.transform.inv(frames)
         if out is None:
             return None
         out = out.reshape(-1).exclude("gamma", "nonterminal", ("next", "original_reward"))
         for key in flags:
             out["next", key] = out["next"].pop(_END + key)
         return out
+
+    def state_dict(self) -> dict:
+        """The window: the frames of the last ``n_steps`` calls, as plain tensors (weights-only)."""
+        return {"robots": self.robots, "frames": [frames.to_dict() for frames in self._recent]}
+
+    def load_state_dict(self, state: dict, device=None) -> None:
+        """Refill the window from :meth:`state_dict`, on ``device`` (the frames' that follow): the
+        saved frames are fed to a new transform again and its output dropped (those transitions
+        were stored before the checkpoint)."""
+        self.transform = MultiStepTransform(self.n_steps, self.gamma)
+        self.robots, self._recent = state["robots"], deque(maxlen=self.n_steps)
+        for frames in state["frames"]:
+            frames = TensorDict(frames, batch_size=[self.robots, 1], device=device)
+            self._recent.append(frames)
+            self.transform.inv(frames)
 
 
 __all__ = ["NStepReturns", "make_buffer"]
