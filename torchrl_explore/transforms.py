@@ -37,6 +37,7 @@ from torch import nn
 from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import CatFrames, Compose, Transform, UnsqueezeTransform
 
+from .checks import is_whole
 from .compat import apply_to_composite, set_missing_tolerance
 from .perception.checkpoint import load_checkpoint, shipped_checkpoint
 from .perception.model import PerceptionConfig, PerceptionNet, preprocess_depth
@@ -348,7 +349,7 @@ def check_history_steps(steps) -> tuple[int, ...]:
     if isinstance(steps, (str, bytes)) or not hasattr(steps, "__iter__"):
         raise ValueError(f"history steps must be a list of steps back, e.g. [8, 16, 24], got {steps!r}")
     steps = tuple(steps)
-    if any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in steps) or list(steps) != sorted(set(steps)):
+    if any(not is_whole(s) or s < 1 for s in steps) or list(steps) != sorted(set(steps)):
         raise ValueError(f"history steps must be whole numbers >= 1 in increasing order, got {list(steps)}")
     return steps
 
@@ -359,7 +360,7 @@ def check_pool_kernel(kernel, map_shape: tuple[int, int]) -> tuple[int, ...]:
     if isinstance(kernel, (str, bytes)) or not hasattr(kernel, "__iter__"):
         raise ValueError(f"a pooling kernel must be [] or [rows, columns], e.g. [3, 2], got {kernel!r}")
     kernel = tuple(kernel)
-    if kernel and (len(kernel) != 2 or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in kernel)
+    if kernel and (len(kernel) != 2 or any(not is_whole(k) or k < 1 for k in kernel)
                    or any(size % k for size, k in zip(map_shape, kernel))):
         raise ValueError(f"a pooling kernel must be [] or two whole numbers [rows, columns] that split the "
                          f"{map_shape[0]} x {map_shape[1]} feature maps exactly, e.g. [3, 2], got {list(kernel)}")

@@ -10,6 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from ..checks import is_whole
 from ..commands import LEFT, REST, RIGHT
 from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line
 from ..sim import CameraConfig, RobotConfig, SimConfig
@@ -124,7 +125,7 @@ class BatchedCorridorEnv(EnvBase):
         hard_worlds: float = 0.0,
         **overrides,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        if not is_whole(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         device = _check_device(device)
         config = dataclasses.replace(config or EnvConfig(), **overrides)

@@ -36,6 +36,7 @@ from torchrl.collectors import BaseCollector, Collector
 from torchrl.envs import AsyncEnvPool, EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from ..checks import is_number, is_whole
 from ..compat import pool_inboxes, pool_processes
 
 RAY_INSTALL = "pip install 'torchrl_explore[ray]'"
@@ -79,10 +80,9 @@ class Scale:
     def __post_init__(self):
         for name in ("workers", "envs_per_worker", "envs", "updates_per_batch", "random_pool"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if not is_whole(value) or value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {value!r}")
-        if isinstance(self.hard_worlds, bool) or not isinstance(self.hard_worlds, (int, float)) \
-                or not 0 <= self.hard_worlds <= 1:
+        if not is_number(self.hard_worlds) or not 0 <= self.hard_worlds <= 1:
             raise ValueError(f"--hard-worlds is a share of episodes, from 0 to 1; got {self.hard_worlds!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend must be one of {BACKENDS}, got {self.backend!r}")

@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..checks import is_number, is_whole
 from ..envs import EnvConfig
 from ..perception.model import PerceptionConfig
 from ..teleop.expert import ExpertConfig
@@ -195,16 +196,12 @@ def _check_env_options(options) -> None:
         raise ValueError(f"DQNConfig.env: {e}") from e
 
 
-def _is_whole(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)  # JSON's true is an int to Python
-
-
 _TYPE_CHECKS = {
     "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "int": (_is_whole, "a whole number"),
-    "float": (lambda v: _is_whole(v) or isinstance(v, float), "a number"),
+    "int": (is_whole, "a whole number"),
+    "float": (is_number, "a number"),
     "str": (lambda v: isinstance(v, str), "a string"),
-    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(map(_is_whole, v)), "a list of whole numbers"),
+    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(map(is_whole, v)), "a list of whole numbers"),
 }
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from ..checks import is_number
 from ..fileio import write_text
 
 BUILTIN_DIR = Path(__file__).parent / "builtin"
@@ -264,7 +265,7 @@ class _Validator:
 
     def number(self, key: str, value: Any, positive: bool = False, metres: bool = True) -> float:
         """A finite number; ``metres`` (coordinates and sizes) bounds it by :data:`MAX_COORDINATE`."""
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not is_number(value):
             self.fail(key, f"must be a number, got {value!r}")
         if not math.isfinite(value):
             self.fail(key, f"must be finite, got {value!r}")
