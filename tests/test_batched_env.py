@@ -144,6 +144,8 @@ def test_running_episodes_resume_bit_for_bit_in_a_fresh_env():
     assert ended > 0 and torch.equal(a.crashed, b.crashed)  # new episodes were drawn alike
     with pytest.raises(ValueError, match="saved episodes are of 4 robots in 7 worlds; this env has 2 in 7"):
         BatchedCorridorEnv(["complex_world", "random"], num_envs=2, random_pool=6).restore_on_next_reset(state)
+    with pytest.raises(ValueError, match="saved episodes are of an env on cuda; this env is on cpu"):
+        make().restore_on_next_reset({**state, "device": "cuda"})
 
 
 def test_random_worlds_come_from_the_generator_pool():

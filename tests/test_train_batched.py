@@ -46,7 +46,8 @@ def test_a_batched_run_trains_k_steps_per_batch_and_resumes(tmp_path, perception
     assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [56, 60]
     # resumed with another number of robots: the saved episodes do not fit, new ones start
     more = Scale(backend="batched", envs=6, updates_per_batch=3)
-    assert train(None, None, run, resume=True, iterations=72, scale=more).iterations == 72
+    with pytest.warns(UserWarning, match="saved episodes are of 8 robots .* this env has 6 .* start new episodes"):
+        assert train(None, None, run, resume=True, iterations=72, scale=more).iterations == 72
     assert run_folder.read_metrics(run)["train/epsilon"][0][-2:] == [66, 72]
 
 

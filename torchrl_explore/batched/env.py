@@ -245,15 +245,18 @@ class BatchedCorridorEnv(EnvBase):
         """Every robot's running episode, the pool's crash flags and the env's RNG: what a resumed
         run needs to go on bit for bit. Tensors on the CPU, so it fits a ``weights_only`` checkpoint."""
         return {"robots": {key: value.to("cpu", copy=True) for key, value in self._state.items()},
-                "crashed": self.crashed.to("cpu", copy=True), "rng": self._rng.get_state()}
+                "crashed": self.crashed.to("cpu", copy=True), "rng": self._rng.get_state(), "device": self.device.type}
 
     def restore_on_next_reset(self, state: dict) -> None:
         """Make the next reset of every robot (a collector's first) resume ``state`` (from
         :meth:`get_state`) instead of starting new episodes, as the pybullet env's method does.
 
         Raises:
-            ValueError: ``state`` is of another number of robots, worlds or camera.
+            ValueError: ``state`` is of another number of robots, worlds or camera, or of an env
+                on another kind of device (a CPU generator's state does not fit a GPU's).
         """
+        if state["device"] != self.device.type:
+            raise ValueError(f"the saved episodes are of an env on {state['device']}; this env is on {self.device.type}")
         robots, mine = state["robots"], self._empty_state(self.batch_size[0])
         wrong = [key for key in mine if key not in robots or robots[key].shape != mine[key].shape]
         if wrong or state["crashed"].shape != self.crashed.shape:

@@ -15,6 +15,8 @@ With workers or Ray the simulators run elsewhere and a resumed run starts new ep
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
@@ -58,15 +60,19 @@ class RunningEpisodes:
 
     def load_state_dict(self, state: dict) -> bool:
         """Resume ``state`` at the collector's first reset; returns whether it fits this env (the
-        same backend and number of robots: a run resumed with another ``--envs`` starts new episodes)."""
+        same backend, number of robots and kind of device: a run resumed with another ``--envs`` or
+        ``--device`` starts new episodes)."""
         if state["backend"] != self.backend:
+            warnings.warn(f"the checkpoint's running episodes are of the {state['backend']} backend; this run is on "
+                          f"{self.backend}: its episodes start anew", stacklevel=2)
             return False
         simulator = dict(state["simulator"])
         if "physics" in simulator:
             simulator["physics"] = simulator["physics"].numpy().tobytes()
         try:
             self.simulator.restore_on_next_reset(simulator)
-        except ValueError:  # saved for another number of robots
+        except ValueError as e:  # saved for another number of robots, or on another kind of device
+            warnings.warn(f"{e}: the robots start new episodes", stacklevel=2)
             return False
         if self.window is not None and state["window"] is not None:
             self.window.load_state_dict(state["window"], device=self.env.device)
