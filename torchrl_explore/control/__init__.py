@@ -6,8 +6,11 @@
     buffer = make_buffer(config)                      # TorchRL replay buffer (uniform)
     loss_module, target_updater = make_loss(actor, config)   # DQNLoss, Algorithm 1's target
     optimizer, scheduler = make_optimizer(loss_module, config)
+    learner = Learner(loss_module, optimizer, scheduler, target_updater, buffer, config)
+    checkpointer = Checkpointer(out, parts=..., buffer=buffer, episodes=RunningEpisodes(env, learner.n_step))
     collector = make_collector(env, policy, scale, ...)      # TorchRL collector
-    train_loop(run, collector=..., buffer=..., learner=Learner(...), ...)
+    checkpointer.attach(collector)                           # a resumed run's episodes go on where they were
+    train_loop(run, collector=collector, buffer=buffer, learner=learner, checkpointer=checkpointer, ...)
 
 ``recipes/*.py`` show the whole composition.
 """
