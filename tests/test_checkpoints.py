@@ -52,9 +52,10 @@ def wrapped_reference(tmp_path_factory, perception):
 
 
 def _killed_run(run: Path, perception: str, config: dict, kill_at: int, preset_name: str = "paper",
-                world: str = "circular_corridor", scale: Scale | None = None) -> None:
+                world: str = "circular_corridor", scale: Scale | None = None, device: str | None = None) -> None:
     """The recipe as a user runs it, SIGKILLed at its ``kill_at``-th crash point."""
-    argv = recipe_argv(preset(preset_name, **config), world, run, seed=3, perception=perception, scale=scale)
+    argv = recipe_argv(preset(preset_name, **config), world, run, seed=3, perception=perception, scale=scale,
+                       device=device)
     cmd = [sys.executable, str(RECIPE), *argv]
     env = dict(os.environ, **{fileio.KILL_AT_WRITE: str(kill_at)})
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
@@ -104,20 +105,25 @@ def test_killed_after_the_buffer_wrapped_resumes_to_the_same_run(tmp_path, perce
 MEMORY = {**TINY, "last_action": True, "history": (2, 4), "n_steps": 3}  # what the policy remembers, and the window
 
 
-@pytest.mark.parametrize("layout", ["pybullet", "batched"])
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+
+
+@pytest.mark.parametrize("layout", ["pybullet", "batched", pytest.param("batched-cuda", marks=CUDA)])
 def test_a_killed_run_with_memory_resumes_to_the_same_run(tmp_path, perception, layout):
     """The running episodes go on where they were: the simulator's (every robot's on the batched
     backend, with its generator), the last command and the frames behind the history, and the
     n-step window's last frames, whose transitions the killed run had not stored yet."""
-    scale = Scale(backend="batched", envs=4, updates_per_batch=2, random_pool=3) if layout == "batched" else None
+    scale = Scale(backend="batched", envs=4, updates_per_batch=2, random_pool=3) if "batched" in layout else None
+    device = "cuda" if layout.endswith("cuda") else None
     config, world = (({**MEMORY, "expert_margin": 1.0}, "random") if scale else (MEMORY, "circular_corridor"))
     reference = tmp_path / "reference"
-    train(preset("tuned", **config), world, reference, seed=3, perception=perception, scale=scale)
+    train(preset("tuned", **config), world, reference, seed=3, perception=perception, scale=scale, device=device)
     run = tmp_path / "killed"
-    _killed_run(run, perception, config, POINTS_PER_CHECKPOINT + 6, preset_name="tuned", world=world, scale=scale)
+    _killed_run(run, perception, config, POINTS_PER_CHECKPOINT + 6, preset_name="tuned", world=world, scale=scale,
+                device=device)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        train(None, None, run, resume=True)
+        train(None, None, run, resume=True, device=device)  # the device is not part of the run's layout
     assert_same_run(run, reference)
 
 

@@ -321,7 +321,7 @@ def load_recipe(world: str):
 
 def recipe_argv(config: DQNConfig | None, world, out, *, seed: int = 0, perception=None, resume: bool = False,
                 iterations: int | None = None, scale: Scale | None = None, logger: str | None = None,
-                threads: int = 1, progress: bool = False, init_policy=None) -> list[str]:
+                threads: int = 1, progress: bool = False, init_policy=None, device: str | None = None) -> list[str]:
     """A recipe's command line for a run (see :func:`run_recipe`): ``config`` as ``--set``
     overrides of the paper preset, ``world`` as ``--world``, ``resume`` to continue ``out``."""
     argv = ["--no-plots", "--threads", str(threads)] + ([] if progress else ["--no-progress"])
@@ -353,6 +353,8 @@ def recipe_argv(config: DQNConfig | None, world, out, *, seed: int = 0, percepti
         argv += ["--logger", logger]
     if init_policy is not None:
         argv += ["--init-policy", str(init_policy)]
+    if device is not None:
+        argv += ["--device", device]
     return argv
 
 
