@@ -75,6 +75,22 @@ def test_collector_carrier_is_what_the_policy_gets_next():
         collector.shutdown()
 
 
+def test_multistep_window_is_the_transforms_last_frames_and_can_be_set():
+    from torchrl.envs.transforms import MultiStepTransform
+
+    def frame(t):
+        return TensorDict({"x": torch.full((1, 1), float(t)), "next": {"reward": torch.ones(1, 1, 1),
+                           "done": torch.zeros(1, 1, 1, dtype=torch.bool)}}, [1, 1])
+
+    a, b = MultiStepTransform(2, 0.5), MultiStepTransform(2, 0.5)
+    assert compat.multistep_window(a) is None
+    for t in range(4):
+        a.inv(frame(t))
+    assert compat.multistep_window(a)["x"].flatten().tolist() == [2.0, 3.0]  # the last n_steps frames
+    compat.set_multistep_window(b, compat.multistep_window(a).clone())
+    assert (a.inv(frame(4)) == b.inv(frame(4))).all()
+
+
 def test_pool_inboxes_and_processes_of_an_async_env_pool():
     pool = AsyncEnvPool([functools.partial(make_gym_env, "straight_corridor")] * 2, backend="multiprocessing",
                         exchange="shm", envs_per_worker=2)

@@ -14,11 +14,13 @@ __all__ = [
     "apply_to_composite",
     "collector_carrier",
     "gym_env_of",
+    "multistep_window",
     "pool_inboxes",
     "pool_processes",
     "restore_writer_position",
     "sampler_tree_keys",
     "set_missing_tolerance",
+    "set_multistep_window",
 ]
 
 sampler_tree_keys = ("_sum_tree", "_min_tree")
@@ -52,3 +54,14 @@ def collector_carrier(collector):
     step's next state, reset where an episode ended). Its ``state_dict`` leaves it out (runtime
     env state), so a checkpoint that continues the running episodes saves and refills it."""
     return collector._carrier
+
+
+def multistep_window(transform):
+    """The frames a ``MultiStepTransform`` keeps for the transitions that wait for later rewards
+    (batch ``[..., <= n_steps]``), or ``None`` before its first call. It has no state dict."""
+    return transform._buffer
+
+
+def set_multistep_window(transform, window) -> None:
+    """Give a ``MultiStepTransform`` the window :func:`multistep_window` read from another."""
+    transform._buffer = window

@@ -3,12 +3,11 @@ and the n-step returns folded into transitions on their way in."""
 
 from __future__ import annotations
 
-from collections import deque
-
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs.transforms import MultiStepTransform
 
+from ..compat import multistep_window, set_multistep_window
 from .config import DQNConfig
 from .prioritized import make_prioritized_sampler
 
@@ -40,10 +39,8 @@ class NStepReturns:
     """
 
     def __init__(self, n_steps: int, gamma: float):
-        self.n_steps, self.gamma = n_steps, gamma
         self.transform = MultiStepTransform(n_steps, gamma)
         self.robots: int | None = None
-        self._recent: deque[TensorDictBase] = deque(maxlen=n_steps)  # the transform's window, as it was fed
 
     def __call__(self, frames: TensorDictBase) -> TensorDictBase | None:
         if self.robots is None:
@@ -54,9 +51,7 @@ class NStepReturns:
         flags = [key for key in DONE_KEYS if key in frames["next"].keys()]
         for key in flags:
             frames["next", _END + key] = frames["next", key]
-        frames = frames.reshape(-1, 1)
-        self._recent.append(frames)
-        out = self.transform.inv(frames)
+        out = self.transform.inv(frames.reshape(-1, 1))
         if out is None:
             return None
         out = out.reshape(-1).exclude("gamma", "nonterminal", ("next", "original_reward"))
@@ -65,19 +60,17 @@ class NStepReturns:
         return out
 
     def state_dict(self) -> dict:
-        """The window: the frames of the last ``n_steps`` calls, as plain tensors (weights-only)."""
-        return {"robots": self.robots, "frames": [frames.to_dict() for frames in self._recent]}
+        """The window: the transform's frames of the last ``n_steps`` calls, as plain tensors (weights-only)."""
+        window = multistep_window(self.transform)
+        return {"robots": self.robots, "window": None if window is None else window.to_dict(),
+                "steps": 0 if window is None else window.shape[-1]}
 
     def load_state_dict(self, state: dict, device=None) -> None:
-        """Refill the window from :meth:`state_dict`, on ``device`` (the frames' that follow): the
-        saved frames are fed to a new transform again and its output dropped (those transitions
-        were stored before the checkpoint)."""
-        self.transform = MultiStepTransform(self.n_steps, self.gamma)
-        self.robots, self._recent = state["robots"], deque(maxlen=self.n_steps)
-        for frames in state["frames"]:
-            frames = TensorDict(frames, batch_size=[self.robots, 1], device=device)
-            self._recent.append(frames)
-            self.transform.inv(frames)
+        """Put back the window of :meth:`state_dict`, on ``device`` (the frames' that follow)."""
+        self.robots = state["robots"]
+        if state["window"] is not None:
+            set_multistep_window(self.transform, TensorDict(state["window"], batch_size=[self.robots, state["steps"]],
+                                                            device=device))
 
 
 __all__ = ["NStepReturns", "make_buffer"]
