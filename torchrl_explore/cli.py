@@ -84,13 +84,13 @@ def _evaluate(args) -> None:
     torch.set_num_threads(args.threads)
     reports = evaluate_many(args.policy, args.world or None, args.episodes, args.max_steps, args.seed, args.start,
                             plot_dir=args.plot, depth_noise=None if args.depth_noise == "none" else args.depth_noise,
-                            backend=args.backend, trace_dir=args.trace)
+                            backend=args.backend, trace_dir=args.trace, shield=_shield_option(args))
     for report in reports:
         print(f"{report['policy']} on {report['world']}:")
         for i, ep in enumerate(report["episodes"]):
             print(f"  episode {i}: score {ep['score']:.0f}, steps {ep['steps']}, cause {ep['cause']}, "
                   f"distance {ep['distance']:.2f} m, progress {ep['progress']:.2f} m, laps {ep['laps']}, "
-                  f"{ep['outcome']}")
+                  f"{ep['outcome']}" + (f", shield changed {ep['overridden']} commands" if report["shield"] else ""))
         goals, episodes = sum(ep["outcome"] == "goal" for ep in report["episodes"]), len(report["episodes"])
         low, high = goal_interval(goals, episodes)
         print(f"  mean score {report['mean_score']:.1f}, mean steps {report['mean_steps']:.1f}, "
@@ -107,15 +107,35 @@ def _evaluate(args) -> None:
         print(f"wrote {args.markdown}")
 
 
+def _shield_option(args):
+    """``--shield JSON`` as a ShieldConfig, ``--no-shield`` as False, neither as True (the file's own)."""
+    if getattr(args, "no_shield", False):
+        return False
+    if args.shield is None:
+        return True
+    import json
+
+    from .control.shield import ShieldConfig
+
+    try:
+        return ShieldConfig.from_dict(json.loads(args.shield))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--shield must be a JSON object of shield options, e.g. '{{}}' or '{{\"horizon\": 4}}': {e}") from e
+
+
 def _export_policy(args) -> None:
     from .control.run_folder import export_policy
 
+    shield = _shield_option(args)
     if len(args.policy) == 1 and Path(args.policy[0]).is_dir():  # a checkpoint folder
         from .control.checkpointer import checkpoint_policy
 
+        if shield is not True:
+            raise ValueError("export-policy: --shield goes with policy files; export the checkpoint first, then add it")
         path = checkpoint_policy(args.policy[0], args.out, half=not args.full_precision)
     else:
-        path = export_policy(args.policy, args.out, half=not args.full_precision)
+        path = export_policy(args.policy, args.out, half=not args.full_precision,
+                             shield=None if shield is True else shield)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
@@ -266,6 +286,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "depth, command, the three Q-values and the expert teleoperator's command there, by the "
                          "rule of the policy's training labels (where an episode left the expert's line, and "
                          "whether its Q-values saw the end coming)")
+    shield = ev.add_mutually_exclusive_group()
+    shield.add_argument("--shield", metavar="JSON",
+                        help="drive through a depth-memory safety shield with these options (a JSON object, "
+                             "'{}' for the defaults: memory, horizon, margin, contact_margin, column_stride), "
+                             "instead of the policy file's own")
+    shield.add_argument("--no-shield", action="store_true",
+                        help="drive the network's own commands, even where the policy file carries a shield")
     ev.add_argument("--threads", type=int, default=1,
                     help="torch threads (default 1: one frame at a time gains nothing from more, and "
                          "spinning threads cost a lot where other jobs share the CPU)")
@@ -297,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "(or shipped names): one file whose Q-values are the mean of theirs")
     export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
+    export.add_argument("--shield", metavar="JSON",
+                        help="the copy carries a depth-memory safety shield with these options (a JSON object, "
+                             "'{}' for the defaults), which evaluate and drive then apply to its commands")
     export.set_defaults(func=_export_policy)
 
     plot = sub.add_parser("plot", help="write a run folder's PNG plots, or several seeds' together")

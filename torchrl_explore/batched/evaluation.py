@@ -18,6 +18,7 @@ from ..commands import REST
 from ..control.evaluation import Episode, GreedyPolicy, route_fraction
 from ..control.memory import FeatureHistory
 from ..control.network import actor_input
+from ..control.shield import DepthShield
 from ..perception.depth_noise import KinectNoise
 from ..teleop.expert import ExpertConfig
 from .env import CAUSES, BatchedCorridorEnv
@@ -25,16 +26,22 @@ from .env import CAUSES, BatchedCorridorEnv
 
 @torch.no_grad()
 def greedy_outputs(policy: GreedyPolicy, depth: torch.Tensor, last_action: torch.Tensor | None = None,
-                   history: FeatureHistory | None = None) -> TensorDict:
+                   history: FeatureHistory | None = None, shield: DepthShield | None = None) -> TensorDict:
     """The actor's output for each frame (N, H, W): the greedy ``action`` (N,) and the
     ``action_value`` (N, 3), through the policy's perception and actor (which may read each
     robot's ``last_action`` (N,) too, ``None``: every robot at rest; and earlier frames, kept in
     ``history`` (:meth:`GreedyPolicy.new_history`), which this frame joins; ``None``: none
-    before this one)."""
+    before this one). With a ``shield`` (:meth:`GreedyPolicy.new_shield`, which remembers these
+    frames) the ``action`` is the shield's."""
     td = policy.perception(TensorDict({"depth": depth}, [depth.shape[0]], device=depth.device))
     x = td[policy.key]
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return policy.actor(actor_input(policy.actor, x, last_action, history(x) if history is not None else None))
+        out = policy.actor(actor_input(policy.actor, x, last_action, history(x) if history is not None else None))
+    if shield is not None:
+        rest = torch.full((depth.shape[0],), REST, device=depth.device)
+        out["action"] = shield(depth, out["action_value"], rest if last_action is None else last_action).to(
+            out["action"].dtype)
+    return out
 
 
 def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: int, seed: int = 0,
@@ -69,10 +76,11 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
     running = torch.ones(episodes, dtype=torch.bool, device=env.device)
     score = torch.zeros(episodes, device=env.device)
     steps = torch.zeros(episodes, dtype=torch.long, device=env.device)
+    overridden = torch.zeros(episodes, dtype=torch.long, device=env.device)  # commands the shield changed
     end = td["info"].clone()
     paths = [td["info", "pose"][:, :2].cpu()]
     last_action = torch.full((episodes,), REST, device=env.device)
-    history = policy.new_history()
+    history, shield = policy.new_history(), policy.new_shield()
     rows = []  # with trace: (episodes, len(TRACE_COLUMNS)) a step
     noise = torch.Generator(device=env.device).manual_seed(seed) if depth_noise is not None else None
     name = env.world_names[0] if len(env.world_names) == 1 else f"{len(env.world_names)} worlds"
@@ -80,8 +88,9 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
         for _ in range(max_steps):
             bar.update()
             depth = td["depth"] if depth_noise is None else depth_noise.corrupt(td["depth"], noise)
-            chosen = greedy_outputs(policy, depth, last_action, history)
+            chosen = greedy_outputs(policy, depth, last_action, history, shield)
             td["action"] = last_action = chosen["action"]
+            overridden += (running & (last_action != chosen["action_value"].argmax(-1))).long()
             if trace:
                 info = td["info"]
                 rows.append(torch.cat([torch.full((episodes, 1), len(rows), device=env.device), info["pose"],
@@ -110,7 +119,7 @@ def run_batched_episodes(policy: GreedyPolicy, world, episodes: int, max_steps: 
         driven = float(end["progress"][i])
         results.append(Episode(float(score[i]), int(steps[i]), cause, float(end["distance"][i]), int(end["laps"][i]),
                                route_fraction=route_fraction(loop, driven, float(end["route_s"][i]), length),
-                               progress=driven, loop=loop,
+                               progress=driven, loop=loop, overridden=int(overridden[i]),
                                trajectory=[tuple(map(float, p)) for p in path[i, : int(steps[i]) + 1].tolist()],
                                trace=[] if table is None else [_trace_row(r) for r in table[i, : int(steps[i])].tolist()]))
     return results

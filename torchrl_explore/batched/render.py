@@ -87,6 +87,31 @@ class Solids(NamedTuple):
         return self.center, torch.stack([self.radius, self.radius], -1), torch.stack([one, 0 * one], -1)
 
 
+def column_lateral(camera: CameraConfig, k: int = 1) -> torch.Tensor:
+    """(W k,) float32: the leftward offset per metre of depth of each column's ray, column 0 the
+    image's left (TinyRenderer's sampling: normalised x = 2 c / W - 1), at k times the frame's width."""
+    w = camera.width * k
+    cols = torch.arange(w, dtype=torch.float64)
+    tan_h = math.tan(math.radians(camera.horizontal_fov_deg) / 2)
+    return (-(2 * cols / w - 1) * tan_h).to(torch.float32)
+
+
+def row_slope(camera: CameraConfig, k: int = 1) -> torch.Tensor:
+    """(H k,) float32: the upward slope per metre of depth of each row's ray, row 0 the image's top."""
+    h = camera.height * k
+    rows = torch.arange(h, dtype=torch.float64)
+    tan_v = math.tan(math.radians(vertical_fov(camera.horizontal_fov_deg, camera.width, camera.height)) / 2)
+    return ((1 - 2 * (rows + 1) / h) * tan_v).to(torch.float32)
+
+
+def row_background(camera: CameraConfig, k: int = 1) -> torch.Tensor:
+    """(H k,) float32: what each row of a level camera reads with nothing in the way: the floor
+    (rows below the centre), clamped to ``max_range``, or ``max_range`` (rows above it)."""
+    slope = row_slope(camera, k)
+    floor = torch.where(slope < 0, -camera.mount_height / slope, torch.full_like(slope, math.inf))
+    return floor.clamp(max=camera.max_range)
+
+
 class DepthRaycaster:
     """Renders (N, H, W) float32 planar depth in metres for N camera poses at once.
 
@@ -105,16 +130,13 @@ class DepthRaycaster:
         w, h = camera.width * k, camera.height * k
         self.tan_h = math.tan(math.radians(camera.horizontal_fov_deg) / 2)
         self.tan_v = math.tan(math.radians(vertical_fov(camera.horizontal_fov_deg, camera.width, camera.height)) / 2)
-        cols = torch.arange(w, dtype=torch.float64)
-        rows = torch.arange(h, dtype=torch.float64)
         #: leftward offset per metre of depth of each column's ray (column 0 is the image's left)
-        self.lateral = (-(2 * cols / w - 1) * self.tan_h).to(torch.float32).to(device)
+        self.lateral = column_lateral(camera, k).to(device)
         #: upward slope per metre of depth of each row's ray (row 0 is the image's top)
-        self.slope = ((1 - 2 * (rows + 1) / h) * self.tan_v).to(torch.float32).to(device)
+        self.slope = row_slope(camera, k).to(device)
         self.rows = torch.arange(h, device=device)
-        floor = torch.where(self.slope < 0, -camera.mount_height / self.slope, torch.full_like(self.slope, math.inf))
         #: what each row sees with nothing in the way: the floor, clamped, or nothing (max range)
-        self.background = floor.clamp(max=camera.max_range)
+        self.background = row_background(camera, k).to(device)
         r, cos, sin = camera.max_range, 1 / math.hypot(1, self.tan_h), self.tan_h / math.hypot(1, self.tan_h)
         #: the view's triangle (see :meth:`_in_view`): its corners and the normals of its edges
         #: (forward, out of either side), in the camera's (forward, left) frame

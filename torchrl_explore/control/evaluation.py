@@ -21,6 +21,7 @@ from ..teleop.expert import Expert, ExpertConfig
 from ..worlds import RANDOM_WORLDS, load_world
 from .memory import FeatureHistory
 from .network import actor_input, control_net
+from .shield import DepthShield, ShieldConfig
 
 
 class GreedyPolicy:
@@ -31,31 +32,44 @@ class GreedyPolicy:
     this policy was given: :meth:`rest` forgets both (the command back to
     :data:`~torchrl_explore.commands.REST`), as at the start of an episode or after a stop.
 
+    With a ``shield`` (:class:`~.shield.ShieldConfig`, a policy file's own or one given to
+    ``evaluate``) the command is the shield's: the network's unless it drives into something the
+    last frames showed (:class:`~.shield.DepthShield`); ``action_value`` stays the network's.
+
     Args:
         perception: the transform that makes the actor's input from a ``depth`` frame: the
             Compose of :func:`~torchrl_explore.transforms.make_perception_transform`, or for an
             end-to-end actor just :class:`~torchrl_explore.transforms.DepthPreprocess`.
         actor: a Q-value actor; it reads ``features`` or ``depth``, and maybe ``last_action`` and
             ``history``.
+        shield: a :class:`~.shield.ShieldConfig`, or ``None`` for the network's own commands.
     """
 
-    def __init__(self, perception, actor):
+    def __init__(self, perception, actor, shield: ShieldConfig | None = None):
         self.perception = perception
         self.actor = actor
         self.key = actor.in_keys[0]
+        self.shield_config = shield
         self.last_action = REST
         self.history = self.new_history()
+        self.shield = self.new_shield()
 
     def new_history(self) -> FeatureHistory | None:
         """An empty memory of earlier frames for this policy's network (``None``: it reads none)."""
         steps = control_net(self.actor).history
         return FeatureHistory(steps) if steps else None
 
+    def new_shield(self) -> DepthShield | None:
+        """A shield with an empty memory, for any number of robots (``None``: this policy has none)."""
+        return DepthShield(self.shield_config) if self.shield_config is not None else None
+
     def rest(self) -> None:
         """The robot is at rest: the next command follows none, and the next frame is the first."""
         self.last_action = REST
         if self.history is not None:
             self.history.reset()
+        if self.shield is not None:
+            self.shield.reset()
 
     @torch.no_grad()
     def features(self, depth: np.ndarray) -> torch.Tensor:
@@ -70,6 +84,9 @@ class GreedyPolicy:
         td = actor_input(self.actor, x, self.last_action, history)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = self.actor(td)
+        if self.shield is not None:
+            td["action"] = self.shield(torch.as_tensor(depth)[None], td["action_value"][None],
+                                       torch.tensor([self.last_action]))[0].to(td["action"].dtype)
         self.last_action = int(td["action"])
         return td
 
@@ -111,6 +128,8 @@ class Episode:
     loop: bool = True
     """Whether the episode's world is a loop (its goal: survive and progress) or an open route
     (its goal: reach the end)."""
+    overridden: int = 0
+    """Commands the policy's shield changed (:class:`~.shield.DepthShield`; 0 without one)."""
     trajectory: list = field(default_factory=list, repr=False)
     trace: list = field(default_factory=list, repr=False)
     """Rows of :data:`TRACE_COLUMNS`, one per step (only when asked for: ``trace=True``)."""
@@ -182,8 +201,10 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
     if trace and not isinstance(policy, GreedyPolicy):
         raise TypeError("a trace needs a GreedyPolicy (its Q-values), got " + type(policy).__name__)
     obs, info = env.reset(seed=seed)
+    shield = policy.shield if isinstance(policy, GreedyPolicy) else None
     if isinstance(policy, GreedyPolicy):
         policy.rest()
+    overrides = shield.overrides if shield is not None else 0
     see = FrameNoise(depth_noise, seed or 0) if depth_noise is not None else (lambda depth: depth)
     expert = Expert(env.world, ExpertConfig() if trace is True else trace) if trace else None
     score, trajectory, rows = 0.0, [_xy(info)], []
@@ -204,8 +225,9 @@ def run_episode(env: CorridorEnv, policy, max_steps: int, seed: int | None = Non
     return Episode(score, step, cause, float(info["distance"]), int(info["laps"]),
                    route_fraction=route_fraction(env.world.loop, float(info["progress"]), float(info["route_s"]),
                                                  env.route.length),
-                   progress=float(info["progress"]),
-                   loop=env.world.loop, trajectory=trajectory, trace=rows)
+                   progress=float(info["progress"]), loop=env.world.loop,
+                   overridden=shield.overrides - overrides if shield is not None else 0,
+                   trajectory=trajectory, trace=rows)
 
 
 def _xy(info: dict) -> tuple[float, float]:
@@ -260,7 +282,8 @@ def trained_labels(dqn: dict) -> ExpertConfig:
 
 def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000, seed: int = 0,
                     start: str = "jitter", progress: bool = True, trajectories: bool = False,
-                    depth_noise: str | None = None, run_episodes=None, trace: bool = False) -> dict:
+                    depth_noise: str | None = None, run_episodes=None, trace: bool = False,
+                    shield: ShieldConfig | bool = True) -> dict:
     """Greedy episodes of a policy file in any world; the ``evaluate --json`` document.
 
     Episodes are seeded ``seed``, ``seed + 1``, ...; ``start`` is the env's start mode
@@ -272,7 +295,10 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     expert's by the rule of the policy's training labels (:func:`trained_labels`).
     ``run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=model, progress=progress,
     trace=trace)``: another simulator's episodes (e.g. the batched backend's ``run_batched_episodes``) instead of the
-    pybullet env's.
+    pybullet env's. ``shield``: ``True`` drives through the policy file's own shield if it has
+    one, ``False`` the network alone, a :class:`~.shield.ShieldConfig` through that one; the
+    report's ``shield`` is the one used (``None``: none), each episode's ``overridden`` how many
+    of its commands it changed.
     """
     if depth_noise is not None and depth_noise not in DEPTH_NOISE:
         raise ValueError(f"depth_noise must be one of {sorted(DEPTH_NOISE)} or None, got {depth_noise!r}")
@@ -282,7 +308,9 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
     from .run_folder import load_policy
 
     perception, actor, meta = load_policy(policy_path)
-    policy = GreedyPolicy(perception, actor)
+    if shield is True:
+        shield = meta["shield"]
+    policy = GreedyPolicy(perception, actor, shield or None)
     trace = trained_labels(meta["dqn"]) if trace else False
     if run_episodes is not None:
         results = run_episodes(policy, world, episodes, max_steps, seed, start, depth_noise=DEPTH_NOISE.get(depth_noise),
@@ -305,6 +333,7 @@ def evaluate_policy(policy_path, world, episodes: int = 5, max_steps: int = 1000
         "start": start,
         "max_steps": max_steps,
         "depth_noise": depth_noise,
+        "shield": policy.shield_config.to_dict() if policy.shield_config is not None else None,
         "episodes": [r.summary() for r in results],
         "mean_score": sum(r.score for r in results) / n,
         "mean_steps": sum(r.steps for r in results) / n,

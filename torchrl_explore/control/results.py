@@ -24,6 +24,7 @@ from ..worlds.world import builtin_worlds, load_world
 from .evaluation import CIRCLING, GOAL, TRACE_COLUMNS, Episode, evaluate_policy, outcome
 from .run_folder import RunFolderError, read_policy_payload
 from .shipped import policy_path
+from .shield import ShieldConfig
 
 
 def policy_group(path: str | os.PathLike) -> str:
@@ -47,7 +48,8 @@ def own_world(policy: str | os.PathLike) -> str:
 def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5, max_steps: int = 1000,
                   seed: int = 0, start: str = "jitter", progress: bool = True,
                   plot_dir: str | os.PathLike | None = None, depth_noise: str | None = None,
-                  backend: str = "pybullet", trace_dir: str | os.PathLike | None = None) -> list[dict]:
+                  backend: str = "pybullet", trace_dir: str | os.PathLike | None = None,
+                  shield: ShieldConfig | bool = True) -> list[dict]:
     """One :func:`evaluate_policy` report per (policy, world), each with its policy's ``group``.
 
     ``policies`` are policy files or names of shipped policies (:func:`~.shipped.policy_path`).
@@ -58,6 +60,7 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
     batched backend; its starts are its own generator's, not the pybullet env's for the seed).
     With ``trace_dir``, each (policy, world) also gets ``<policy>-<world>.csv``: a row of
     :data:`~.evaluation.TRACE_COLUMNS` per step of every episode (its first column ``episode``).
+    ``shield``: as :func:`~.evaluation.evaluate_policy`'s (``True``: each file's own, if any).
     """
     if backend not in ("pybullet", "batched"):
         raise ValueError(f"backend must be pybullet or batched, got {backend!r}")
@@ -69,7 +72,8 @@ def evaluate_many(policies: list, worlds: list | None = None, episodes: int = 5,
         for world in worlds or [own_world(policy)]:
             draw = plot_dir is not None and world != RANDOM_WORLDS
             report = evaluate_policy(policy, world, episodes, max_steps, seed, start, progress, trajectories=draw,
-                                     depth_noise=depth_noise, run_episodes=run_episodes, trace=trace_dir is not None)
+                                     depth_noise=depth_noise, run_episodes=run_episodes, trace=trace_dir is not None,
+                                     shield=shield)
             report["backend"] = backend
             report["group"] = policy_group(policy)
             if world == RANDOM_WORLDS:  # a new world each episode: name the row by the generator
@@ -119,12 +123,13 @@ def summarise(reports: list[dict]) -> list[dict]:
     """Rows (group, world): seeds, and mean ± std over seeds of score, steps, laps, the share of
     episodes that met the goal (:func:`~torchrl_explore.control.evaluation.outcome`: survived
     without circling on loops, reached the end on open routes), how many circled, and how the
-    others ended."""
+    others ended. A group driven through a shield is named "<group> + shield"."""
     rows: dict[tuple[str, str], list[dict]] = {}
     for report in reports:
         noise = report.get("depth_noise")
         world = report["world"] + (f" ({noise} noise)" if noise else "")
-        rows.setdefault((report["group"], world), []).append(report)
+        group = report["group"] + (" + shield" if report.get("shield") else "")
+        rows.setdefault((group, world), []).append(report)
     table = []
     for (group, world), seeds in rows.items():
         def stat(of):

@@ -31,6 +31,7 @@ from ..transforms import check_history_steps, check_pool_kernel
 from .config import DQNConfig
 from .network import FEATURE_SHAPE, control_net, finetuned_perception, make_actor
 from .shipped import policy_path
+from .shield import ShieldConfig
 
 POLICY_FORMAT = "torchrl_explore.policy"
 POLICY_VERSION = 1
@@ -184,7 +185,24 @@ def _policy_from_payload(payload: dict, path: Path):
     load_control_weights(actor, payload, path)
     perception = make_perception_transform(model_from_checkpoint(payload["perception"], path))
     meta = {k: payload[k] for k in ("world", "hidden", "dqn", "versions")}
+    meta["shield"] = policy_shield(payload, path)
     return perception, actor.eval(), meta
+
+
+def policy_shield(payload: dict, path: Path) -> ShieldConfig | None:
+    """The :class:`~.shield.ShieldConfig` a policy file carries (``export-policy --shield``), or
+    ``None`` (a run's own files: the network drives alone).
+
+    Raises:
+        RunFolderError: a shield this version cannot build, named.
+    """
+    shield = payload.get("shield")
+    if shield is None:
+        return None
+    try:
+        return ShieldConfig.from_dict(shield)
+    except (TypeError, ValueError) as e:
+        raise RunFolderError(f"{path}: its shield: {e}") from e
 
 
 def network_options(payload: dict, path: Path) -> dict:
@@ -283,14 +301,17 @@ def _same_weights(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: bool = True) -> Path:
+def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: bool = True,
+                  shield: ShieldConfig | None = None) -> Path:
     """Copy a policy file for shipping: checked to load, control weights in half precision
     (half the size; the greedy actions of the shipped policies are unchanged, see the README).
 
     ``src`` may be several files (or shipped names): the copy is then their ensemble, whose
     Q-values are the mean of all their networks' (:class:`~.network.QEnsemble`; an ensemble among
     them gives each of its networks). They must be the same control network on the same
-    perception weights; the copy keeps the first one's config and trained-on world.
+    perception weights; the copy keeps the first one's config, trained-on world and shield.
+    ``shield``: the copy carries this :class:`~.shield.ShieldConfig` instead (every greedy use of
+    the file, ``evaluate`` and ``drive``, then runs its commands through it).
 
     Raises:
         RunFolderError: a file that does not load, or ensemble members that differ (named).
@@ -311,6 +332,8 @@ def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: b
     members = [{k: v.half() if half else v for k, v in m.items()} for m in members]
     payload["control"] = members[0] if len(members) == 1 else members
     payload["exported_from"] = str(srcs[0]) if len(srcs) == 1 else [str(p) for p in srcs]
+    if shield is not None:
+        payload["shield"] = shield.to_dict()
     with atomic_path(dst) as tmp:
         torch.save(payload, tmp)
     return Path(dst)

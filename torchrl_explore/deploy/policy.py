@@ -151,7 +151,7 @@ class DepthPolicy:
         self.policy_file = policy_path(policy_file)
         perception, actor, self.metadata = load_policy(self.policy_file)
         self.config = config
-        self._greedy = GreedyPolicy(perception, actor)
+        self._greedy = GreedyPolicy(perception, actor, self.metadata["shield"])
         self._height, self._width = perception[0].config.frame_shape
 
     def frame(self, image, where: str = "depth image") -> np.ndarray:

@@ -1,0 +1,256 @@
+"""The depth-memory safety shield: its memory is where the walls are, it keeps robots off what
+they saw, it passes the network's command where that is clear, and policy files, ``evaluate`` and
+``drive`` carry it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_explore.batched import motion
+from torchrl_explore.batched.env import BatchedCorridorEnv
+from torchrl_explore.commands import FORWARD, REST
+from torchrl_explore.control.shield import DepthShield, ShieldConfig
+
+#: A network that always prefers forward, then right: it crashes at the first bend unshielded.
+FORWARD_FIRST = (0.0, 1.0, 0.5)
+
+
+def _world_points(shield: DepthShield, pose: torch.Tensor):
+    """The shield's remembered points (N, P, 2) in world coordinates, by each robot's true pose."""
+    n = shield._points.shape[0]
+    points, valid = shield._points.reshape(n, -1, 2), shield._valid.reshape(n, -1)
+    cos, sin = torch.cos(pose[:, 2:]), torch.sin(pose[:, 2:])
+    x = pose[:, :1] + cos * points[..., 0] - sin * points[..., 1]
+    y = pose[:, 1:2] + sin * points[..., 0] + cos * points[..., 1]
+    return torch.stack([x, y], -1), valid
+
+
+@pytest.mark.parametrize("extend, share", [(0.0, 0.99), (0.5, 0.9)])
+def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, share):
+    """Dead reckoning and camera geometry together: 16 steps on, every remembered point (the
+    frames' nearest obstacle per column, moved by the commands since; surfaces followed past the
+    view's edges: a guess, wrong past a wall's end) is within 2 cm of a wall or obstacle of
+    complex_world (robots driven by random Q-values through the shield, so that most stay in
+    their episode). Fails with a mirrored
+    column, a missing camera offset or a wrong turn direction in the memory's update."""
+    torch.manual_seed(0)
+    env = BatchedCorridorEnv("complex_world", num_envs=6, seed=1, start="route", max_episode_steps=100)
+    shield = DepthShield(ShieldConfig(extend=extend))
+    td, last = env.reset(), torch.full((6,), REST)
+    alive = torch.ones(6, dtype=torch.bool)
+    preferences = torch.randn(16, 6, 3, generator=torch.Generator().manual_seed(2))  # a network's whims
+    for q in preferences:
+        td["action"] = last = shield(td["depth"], q, last)
+        td = env.step(td)["next"]
+        alive &= ~td["done"][:, 0]
+    shield(td["depth"], torch.zeros(6, 3), last)  # remember the last frame too
+    assert int(alive.sum()) >= 3
+    points, valid = _world_points(shield, td["info", "pose"])
+    world = torch.zeros(6, dtype=torch.long)
+    gap = motion.clearance(env.packed, world, points).abs()
+    kept = valid & alive[:, None]
+    assert int(kept.sum()) > 1000
+    assert float((gap[kept] < 0.02).float().mean()) > share
+
+
+def _drive(world, config, steps=150, n=8, seed=0):
+    """Steps each of ``n`` robots lasted with the :data:`FORWARD_FIRST` network, shielded by
+    ``config`` (None: not)."""
+    env = BatchedCorridorEnv(world, num_envs=n, seed=seed, start="jitter", max_episode_steps=steps)
+    shield = DepthShield(config) if config is not None else None
+    td, last = env.reset(), torch.full((n,), REST)
+    q = torch.tensor(FORWARD_FIRST).expand(n, 3)
+    alive, lasted = torch.ones(n, dtype=torch.bool), torch.zeros(n)
+    for _ in range(steps):
+        action = shield(td["depth"], q, last) if shield is not None else q.argmax(-1)
+        td["action"] = last = action
+        td = env.step(td)["next"]
+        lasted += alive.float()
+        alive &= ~td["done"][:, 0]
+        if not alive.any():
+            break
+    return lasted
+
+
+def test_the_shield_keeps_a_forward_only_network_off_the_walls_and_its_memory_is_what_does_it():
+    """In the circular corridor a network that always says forward crashes within 25 steps; the
+    shield makes it follow the ring, and remembering 16 frames lasts longer than only the last."""
+    bare = _drive("circular_corridor", None)
+    last_frame = _drive("circular_corridor", ShieldConfig(memory=1))
+    shielded = _drive("circular_corridor", ShieldConfig())
+    assert float(bare.max()) <= 25
+    assert float(shielded.mean()) > 3 * float(bare.mean())
+    assert float(shielded.mean()) > 1.5 * float(last_frame.mean())
+
+
+def test_where_the_view_is_clear_the_network_s_command_goes_out():
+    """An empty view (nothing nearer than the floor): every command is allowed, so each robot's
+    command is its Q-values' argmax, whatever they are, and nothing counts as overridden."""
+    from torchrl_explore.batched.render import row_background
+    from torchrl_explore.sim.config import CameraConfig
+
+    empty = row_background(CameraConfig())[None, :, None].expand(5, -1, 160).clone()
+    shield = DepthShield()
+    q = torch.randn(5, 3, generator=torch.Generator().manual_seed(0))
+    for last in (torch.full((5,), REST), q.argmax(-1)):
+        assert torch.equal(shield(empty, q, last), q.argmax(-1))
+    assert shield.overrides == 0 and shield.decisions == 10
+
+
+def test_a_wall_ahead_is_not_driven_into_and_a_reset_robot_forgets_it():
+    """A wall 0.7 m ahead across the whole view: forward would be inside 0.6 m next step, so a
+    network that says forward is turned; a robot reset after seeing it, shown an empty view,
+    goes forward again, while the other robot, which still remembers, does not."""
+    from torchrl_explore.batched.render import row_background
+    from torchrl_explore.sim.config import CameraConfig
+
+    wall = torch.full((2, 120, 160), 0.7)
+    shield = DepthShield()
+    q = torch.tensor([FORWARD_FIRST, FORWARD_FIRST])
+    assert (shield(wall, q, torch.full((2,), REST)) != FORWARD).all()
+    shield.reset(torch.tensor([True, False]))
+    empty = row_background(CameraConfig())[None, :, None].expand(2, -1, 160).clone()
+    chosen = shield(empty, q, torch.full((2,), REST))
+    assert int(chosen[0]) == FORWARD and int(chosen[1]) != FORWARD
+
+
+def test_the_shield_reads_pybullet_frames_and_motion_too():
+    """The pybullet robot (its own physics, not the batched motion table) with the forward-first
+    network, shielded, in the circular corridor: it lasts 60 steps where the bare one crashes
+    within 25, through GreedyPolicy's single-frame path (NaN-free frames, REST at the start)."""
+    from torchrl_explore.envs import CorridorEnv
+
+    env = CorridorEnv("circular_corridor", start="jitter", max_episode_steps=60)
+    try:
+        lasted = {}
+        for name, shield in (("bare", None), ("shielded", DepthShield())):
+            obs, _ = env.reset(seed=3)
+            last, steps = REST, 0
+            for steps in range(1, 61):
+                q = torch.tensor([FORWARD_FIRST])
+                action = int(shield(torch.as_tensor(obs["depth"])[None], q, torch.tensor([last]))[0]) \
+                    if shield is not None else FORWARD
+                obs, _, terminated, truncated, _ = env.step(action)
+                last = action
+                if terminated or truncated:
+                    break
+            lasted[name] = steps
+    finally:
+        env.close()
+    assert lasted["bare"] <= 25
+    assert lasted["shielded"] == 60
+
+
+@pytest.mark.parametrize("bad", [{"memory": True}, {"memory": 0}, {"horizon": 6}, {"margin": -0.1},
+                                 {"extend": 3.0}, {"column_stride": 1.5}, {"horizn": 3}, [3]])
+def test_a_bad_shield_config_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match="shield|Shield"):
+        ShieldConfig.from_dict(bad)
+
+
+def test_frames_of_another_size_are_refused():
+    with pytest.raises(ValueError, match="120x160"):
+        DepthShield()(torch.ones(1, 60, 80), torch.zeros(1, 3), torch.full((1,), REST))
+
+
+@pytest.fixture(scope="module")
+def shielded(tmp_path_factory):
+    """The shipped explorer exported with a shield of horizon 2."""
+    from torchrl_explore.control.run_folder import export_policy
+
+    path = tmp_path_factory.mktemp("shield") / "explorer-shielded.pt"
+    return export_policy("explorer", path, shield=ShieldConfig(horizon=2))
+
+
+def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_path):
+    """``export-policy --shield``: the file's shield is what ``evaluate`` (both backends) and
+    ``drive`` use, ``shield=False`` drives the network alone (the results table tells the two
+    apart), and a malformed shield in a file is one error naming it."""
+    from torchrl_explore.batched.evaluation import run_batched_episodes
+    from torchrl_explore.control.evaluation import evaluate_policy
+    from torchrl_explore.control.results import summarise
+    from torchrl_explore.control.run_folder import RunFolderError, load_policy
+    from torchrl_explore.deploy import DepthPolicy
+
+    assert load_policy(shielded)[2]["shield"] == ShieldConfig(horizon=2)
+    assert load_policy(__import__("torchrl_explore").control.shipped.policy_path("explorer"))[2]["shield"] is None
+    for run_episodes in (None, run_batched_episodes):
+        report = evaluate_policy(shielded, "circular_corridor", episodes=1, max_steps=20, progress=False,
+                                 run_episodes=run_episodes)
+        assert report["shield"] == ShieldConfig(horizon=2).to_dict()
+        assert report["episodes"][0]["overridden"] >= 0
+        bare = evaluate_policy(shielded, "circular_corridor", episodes=1, max_steps=20, progress=False,
+                               run_episodes=run_episodes, shield=False)
+        assert bare["shield"] is None and bare["episodes"][0]["overridden"] == 0
+        for r in (report, bare):
+            r["group"] = "explorer-shielded"
+        assert [row["group"] for row in summarise([report, bare])] == ["explorer-shielded + shield", "explorer-shielded"]
+    assert DepthPolicy(shielded)._greedy.shield_config == ShieldConfig(horizon=2)
+
+    payload = torch.load(shielded, weights_only=True)
+    payload["shield"] = {"horizon": "three"}
+    broken = tmp_path / "broken.pt"
+    torch.save(payload, broken)
+    with pytest.raises(RunFolderError, match="shield"):
+        load_policy(broken)
+
+
+def test_evaluate_counts_the_commands_the_shield_changed(shielded):
+    """In complex_world on the batched backend, the shield changes a few of the explorer's
+    commands (it would not be there otherwise) and far from most; ``overridden`` counts them
+    (its sum equals the trace's commands that are not the Q-values' argmax)."""
+    from torchrl_explore.batched.evaluation import run_batched_episodes
+    from torchrl_explore.control.evaluation import evaluate_policy
+
+    report = evaluate_policy(shielded, "complex_world", episodes=4, max_steps=150, progress=False,
+                             run_episodes=run_batched_episodes, trace=True)
+    changed = sum(e["overridden"] for e in report["episodes"])
+    steps = sum(e["steps"] for e in report["episodes"])
+    rows = [row for trace in report["traces"] for row in trace]
+    assert changed == sum(int(row[5] != int(np.argmax(row[6:9]))) for row in rows)
+    assert 0 < changed < 0.2 * steps
+    assert not math.isnan(report["mean_steps"])
+
+
+def test_the_command_line_exports_evaluates_and_refuses_shields(tmp_path, capsys):
+    """``export-policy --shield JSON`` writes a file whose ``evaluate`` report names its shield,
+    ``evaluate --no-shield`` drives without it, and a shield option that is not JSON or not known
+    is one line of error (exit status 2) that writes nothing."""
+    import json
+
+    from torchrl_explore.cli import main
+
+    out = tmp_path / "shielded.pt"
+    assert main(["export-policy", "explorer", str(out), "--shield", '{"horizon": 2}']) == 0
+    for flags, shield in (([], {"horizon": 2}), (["--no-shield"], None), (["--shield", "{}"], {})):
+        report = tmp_path / "report.json"
+        assert main(["evaluate", "--policy", str(out), "--world", "straight_corridor", "--episodes", "1",
+                     "--max-steps", "5", "--backend", "batched", "--json", str(report), *flags]) == 0
+        got = json.loads(report.read_text())["shield"]
+        assert got == (None if shield is None else ShieldConfig(**shield).to_dict())
+    for bad in ("{horizon: 2}", '{"horizn": 2}'):
+        capsys.readouterr()
+        assert main(["export-policy", "explorer", str(tmp_path / "bad.pt"), "--shield", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "shield" in err[0]
+        assert not (tmp_path / "bad.pt").exists()
+
+
+def test_bench_shield_smoke():
+    """bench_shield.py runs and reports the shield's and the policy's time a step (tiny sizes)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_shield.py"
+    done = subprocess.run([sys.executable, str(bench), "--robots", "1", "2", "--steps", "3"], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads(done.stdout)
+    assert [r["robots"] for r in report["results"]] == [1, 2] and report["config"] == ShieldConfig().to_dict()
+    assert all(r["shield_ms"]["median"] > 0 and r["policy_ms"]["median"] > 0 for r in report["results"])

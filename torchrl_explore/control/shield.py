@@ -1,0 +1,276 @@
+"""A safety shield between the Q-network and the wheels: what the camera saw, remembered.
+
+Why: the explorer's crashes come where something it saw a few steps ago has left the 57-degree
+view (an obstacle just past a corner, a wall beside it) and the Q-network, which reads the frame in
+front of it, turns back into it. A robot knows more than its last frame: the frames before it and
+how it moved since. The shield keeps, for every robot, the nearest obstacle reading of each image
+column of its last ``memory`` frames as points on the floor, moved into the robot's frame as it
+drives (dead reckoning with the pybullet robot's measured response to each command,
+:data:`~torchrl_explore.batched.motion.COMMAND_RESPONSE`). Before a command goes out it looks
+``horizon`` steps ahead along every sequence of commands and counts, per sequence, the steps before
+a remembered point would be in view nearer than the env's ``min_depth`` (plus ``margin``) or
+touch the base: the commands whose best sequence stays clear longest are allowed, and of those the
+one with the highest Q-value is taken. Where the network's own command is allowed (nearly always)
+nothing changes.
+
+It sees nothing the robot does not: the depth frames and its own commands, no map, no route, no
+pose. What it cannot see it takes as free (it never stops the robot, which the env ends as
+``stuck``), and what it remembers is what the camera read: a depth frame of the wrong geometry
+(another camera, another field of view) breaks it, as it breaks the CNN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import torch
+
+from ..batched.motion import COMMAND_RESPONSE
+from ..batched.render import column_lateral, row_background
+from ..checks import is_number, is_whole
+from ..commands import REST
+from ..sim.config import CameraConfig, RobotConfig
+
+#: A surface at the view's edge is followed through the edge column and the one this many kept
+#: columns further in; if they are more than ``EDGE_JUMP`` metres apart it is not one surface.
+EDGE_SPAN = 4
+EDGE_JUMP = 0.3
+#: Spacing (m) of the points laid along a surface past the view's edge (``ShieldConfig.extend``).
+EXTEND_SPACING = 0.05
+
+#: A pixel reads an obstacle when it is this much nearer (m) than the floor (or the empty view)
+#: its row would see with nothing in the way; the floor's own readings are never obstacles.
+FLOOR_SLACK = 0.02
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """How much the shield remembers and how far it looks; a policy file may carry one."""
+
+    memory: int = 16
+    """Frames remembered (the newest included): 16 steps are 2 m of driving."""
+    horizon: int = 3
+    """Commands looked ahead: every one of the 3 ** horizon sequences is checked."""
+    hold: int = 5
+    """Steps more that each sequence holds its last command: a turn away from a wall takes 5
+    steps of 0.3 rad to face along it, more than a horizon can branch over."""
+    margin: float = 0.05
+    """Metres kept beyond the env's ``min_depth``, for the dead reckoning's drift."""
+    contact_margin: float = 0.03
+    """Metres kept beyond the base radius from any remembered point."""
+    column_stride: int = 4
+    """Every how many image columns one point is kept (4: 40 points a frame, 2.7 cm apart at 1 m)."""
+    extend: float = 0.5
+    """Metres a surface seen at either edge of the view is taken to go on beyond it: the wall a
+    robot closes on at a slant is nearest just outside the view, where no frame has seen it yet."""
+
+    def __post_init__(self):
+        for name, least in (("memory", 1), ("horizon", 1), ("hold", 0), ("column_stride", 1)):
+            value = getattr(self, name)
+            if not is_whole(value) or value < least:
+                raise ValueError(f"ShieldConfig.{name} must be a whole number >= {least}, got {value!r}")
+        if self.horizon > 5 or self.hold > 20:
+            raise ValueError(f"ShieldConfig.horizon must be at most 5 (3 ** horizon sequences) and hold at most 20, "
+                             f"got {self.horizon} and {self.hold}")
+        for name, top in (("margin", 1), ("contact_margin", 1), ("extend", 2)):
+            value = getattr(self, name)
+            if not is_number(value) or not 0 <= value < top:
+                raise ValueError(f"ShieldConfig.{name} must be a number of metres in [0, {top}), got {value!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ShieldConfig":
+        """A config from its :meth:`to_dict`; an unknown key is refused, by name."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a shield config must be a JSON object, got {d!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown shield option(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+
+class DepthShield:
+    """The shield of :class:`ShieldConfig` for N robots at once (one, for the pybullet env).
+
+    Call it with each step's frames, the network's Q-values and the command each robot ran since
+    its last frame (:data:`~torchrl_explore.commands.REST` at an episode's first); it returns the
+    commands to run. :meth:`reset` forgets robots whose episode starts again.
+
+    Args:
+        config: memory and look-ahead.
+        min_depth: the env's crash distance (``EnvConfig.min_depth``).
+        camera: the camera the frames come from (field of view, mount, floor).
+        robot: its base radius.
+    """
+
+    def __init__(self, config: ShieldConfig = ShieldConfig(), min_depth: float = 0.6,
+                 camera: CameraConfig = CameraConfig(), robot: RobotConfig = RobotConfig()):
+        self.config = config
+        self.camera = camera
+        self.limit = min_depth + config.margin
+        self.contact = robot.base_radius + config.contact_margin
+        self.tan_h = math.tan(math.radians(camera.horizontal_fov_deg) / 2)
+        #: no point further from the base (m) can come inside ``min_depth`` of the eye or touch the
+        #: base within the horizon: the look-ahead leaves those out (the widest step is 0.127 m)
+        self.reach = 0.13 * (config.horizon + config.hold) + camera.mount_forward + max(
+            self.limit * math.hypot(1, self.tan_h), self.contact)
+        #: the first command of each look-ahead sequence (:meth:`_clear_steps`' order)
+        self.first = torch.arange(3 ** config.horizon) // 3 ** (config.horizon - 1)
+        self._points = None  # (N, memory, columns, 2) floor points in each robot's frame
+        #: how far past the view's edges (m) a surface seen there is taken to go on
+        self._reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
+        self.overrides = 0
+        """Commands changed so far (the network's own command was not allowed)."""
+        self.decisions = 0
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Forget everything (``mask`` None) or the robots where ``mask`` (N,) is True."""
+        if self._points is None:
+            return
+        if mask is None:
+            self._points = None
+        else:
+            self._valid[mask] = False
+            self._previous[mask] = REST
+
+    def __call__(self, depth: torch.Tensor, action_value: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
+        """The commands (N,) to run: per robot the allowed command with the highest Q-value.
+
+        Args:
+            depth: (N, H, W) this step's frames, metres (NaN: no reading).
+            action_value: (N, 3) the network's Q-values of left, forward, right.
+            last_action: (N,) the command run since each robot's last frame, or REST.
+        """
+        self._remember(depth, last_action)
+        steps, room = self._look_ahead()  # (N, sequences) each
+        first = self.first.to(steps.device)
+        # a sequence's rank: its clear steps, then (a fraction below 1) how near it comes
+        rank = steps + torch.sigmoid(room)
+        best = torch.stack([rank[:, first == c].amax(1) for c in range(3)], 1)  # (N, 3)
+        clear = best >= self.config.horizon + self.config.hold
+        # where a command stays clear all the way, the network chooses among those; where none
+        # does, the one that stays clear longest, then keeps furthest from what is in the way
+        allowed = torch.where(clear.any(1, keepdim=True), clear, best == best.amax(1, keepdim=True))
+        chosen = torch.where(allowed, action_value, torch.full_like(action_value, -math.inf)).argmax(-1)
+        self.decisions += int(chosen.numel())
+        self.overrides += int((chosen != action_value.argmax(-1)).sum())
+        return chosen
+
+    # -- memory ------------------------------------------------------------------------------------
+    def _remember(self, depth: torch.Tensor, last_action: torch.Tensor) -> None:
+        n, h, w = depth.shape
+        if (h, w) != (self.camera.height, self.camera.width):
+            raise ValueError(f"the shield reads {self.camera.height}x{self.camera.width} frames, got {h}x{w}")
+        stride, device = self.config.column_stride, depth.device
+        if self._points is None or self._points.shape[0] != n or self._points.device != device:
+            columns = len(range(0, w, stride)) + 2 * len(self._reach)
+            self._points = torch.zeros(n, self.config.memory, columns, 2, device=device)
+            self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
+            self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
+            self._response = torch.tensor(COMMAND_RESPONSE, device=device)
+            self._lateral = column_lateral(self.camera).to(device)[::stride]
+            self._background = row_background(self.camera).to(device)
+        last_action = last_action.to(device=device, dtype=torch.long)
+        moved = last_action != REST
+        step = torch.where(moved[:, None], self._response[self._previous, last_action.clamp(max=2)], 0.0)
+        self._points = _into_frame(self._points, step)
+        self._previous = torch.where(moved, last_action, self._previous)
+        # the oldest frame makes room for this one
+        self._points = self._points.roll(1, 1)
+        self._valid = self._valid.roll(1, 1)
+        near, seen = self._scan(depth[:, :, ::stride])
+        f = self.camera.mount_forward
+        points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
+        edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._reach)
+                 for i, j in ((0, EDGE_SPAN), (-1, -1 - EDGE_SPAN))]
+        self._points[:, 0] = torch.cat([points] + [e[0] for e in edges], 1)
+        self._valid[:, 0] = torch.cat([seen] + [e[1] for e in edges], 1)
+
+    def _scan(self, depth: torch.Tensor):
+        """Per column the nearest reading nearer than the floor (N, columns), and whether there is one."""
+        obstacle = depth < (self._background[None, :, None] - FLOOR_SLACK)  # NaN compares False
+        near = torch.where(obstacle, depth, torch.full_like(depth, math.inf)).amin(1)
+        seen = torch.isfinite(near)
+        return torch.where(seen, near, 0.0), seen
+
+    # -- look-ahead --------------------------------------------------------------------------------
+    def _look_ahead(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """For each command sequence (N, 3 ** horizon; sequence ``i``'s first command is
+        ``i // 3 ** (horizon - 1)``): how many of its steps stay clear of every remembered point,
+        and its room, the least over its steps of how far (m) the nearest point in view is beyond
+        ``min_depth`` + margin or the nearest point beyond the base's reach (negative: inside).
+        The sequences are grown as a tree, so a prefix's poses are checked once."""
+        n, device = self._points.shape[0], self._points.device
+        points, valid = self._points.reshape(n, -1, 2), self._valid.reshape(n, -1)
+        # only the points within reach, packed to the front (the cost grows with the points checked)
+        valid = valid & (points.square().sum(-1) < self.reach ** 2)
+        kept = max(int(valid.sum(1).max()), 1)
+        order = valid.to(torch.uint8).argsort(dim=1, descending=True, stable=True)[:, :kept]
+        points = points.gather(1, order[..., None].expand(n, kept, 2))[:, None]  # (N, 1, K, 2) against (N, B) poses
+        valid = valid.gather(1, order)[:, None]
+        pose = torch.zeros(n, 1, 3, device=device)
+        previous = self._previous[:, None]
+        clear = torch.ones(n, 1, dtype=torch.bool, device=device)
+        steps = torch.zeros(n, 1, dtype=torch.long, device=device)
+        room = torch.full((n, 1), math.inf, device=device)
+        far = torch.full((), math.inf, device=device)
+        commands = torch.arange(3, device=device)
+        for k in range(self.config.horizon + self.config.hold):
+            if k < self.config.horizon:  # every branch splits into the three commands
+                branches = pose.shape[1] * 3
+                action = commands.repeat(pose.shape[1])[None].expand(n, branches)
+                pose, previous = pose.repeat_interleave(3, 1), previous.repeat_interleave(3, 1)
+                clear, steps, room = (t.repeat_interleave(3, 1) for t in (clear, steps, room))
+            else:  # then holds its last command
+                action = previous
+            pose = _advance(pose, self._response[previous, action])
+            previous = action
+            cos, sin = torch.cos(pose[..., 2:]), torch.sin(pose[..., 2:])  # (N, B, 1)
+            rel = points - pose[..., None, :2]  # (N, B, K, 2) from the base centre
+            ahead = rel[..., 0] * cos + rel[..., 1] * sin
+            side = rel[..., 1] * cos - rel[..., 0] * sin
+            depth = ahead - self.camera.mount_forward  # planar depth from the eye
+            in_view = (depth > 0) & (side.abs() <= depth * self.tan_h)
+            view_room = torch.where(valid & in_view, depth - self.limit, far).amin(-1)
+            base_room = torch.where(valid, torch.hypot(ahead, side) - self.contact, far).amin(-1)
+            here = torch.minimum(view_room, base_room)  # (N, B)
+            clear = clear & (here >= 0)
+            steps = steps + clear.long()
+            room = torch.minimum(room, here)
+        return steps, room
+
+
+def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
+    """Points (N, R, 2) along the surface through an edge column's point and one further in, past
+    the edge by ``reach`` (R,) metres, and whether they count (N, R): only where both columns see
+    it and they are near each other (one surface, not a jump from a near box to a far wall)."""
+    along = edge - inner
+    length = along.norm(dim=-1, keepdim=True)
+    ok = valid & (length[:, 0] < EDGE_JUMP) & (length[:, 0] > 1e-4)
+    direction = along / length.clamp(min=1e-4)
+    reach = reach.to(edge.device)
+    return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
+
+
+def _advance(pose: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Poses (..., 3) after body-frame displacements (..., 3) (forward, left, turn)."""
+    cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+    x = pose[..., 0] + cos * step[..., 0] - sin * step[..., 1]
+    y = pose[..., 1] + sin * step[..., 0] + cos * step[..., 1]
+    return torch.stack([x, y, pose[..., 2] + step[..., 2]], -1)
+
+
+def _into_frame(points: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Points (N, ..., 2) of each robot's old frame in its frame after a displacement (N, 3)."""
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    dx, dy, turn = (step[:, i].reshape(shape) for i in range(3))
+    x, y = points[..., 0] - dx, points[..., 1] - dy
+    cos, sin = torch.cos(turn), torch.sin(turn)
+    return torch.stack([cos * x + sin * y, cos * y - sin * x], -1)
+
+
+__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FLOOR_SLACK", "ShieldConfig"]
