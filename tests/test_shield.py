@@ -254,3 +254,32 @@ def test_bench_shield_smoke():
     report = json.loads(done.stdout)
     assert [r["robots"] for r in report["results"]] == [1, 2] and report["config"] == ShieldConfig().to_dict()
     assert all(r["shield_ms"]["median"] > 0 and r["policy_ms"]["median"] > 0 for r in report["results"])
+
+
+def test_frames_faster_than_the_simulator_s_steps_move_the_memory_by_the_time_between_them():
+    """A robot's camera gives frames faster than the 0.5 s steps: two frames a quarter second
+    apart, driving forward, move what the shield remembers as far as one frame half a second on."""
+    wall = torch.full((1, 120, 160), 2.0)
+    halves, whole = DepthShield(), DepthShield()
+    forward = torch.full((1,), FORWARD)
+    for shield in (halves, whole):
+        shield(wall, torch.zeros(1, 3), torch.full((1,), REST))
+        shield(wall, torch.zeros(1, 3), forward)  # one step of forward: primes the previous command
+    halves(wall, torch.zeros(1, 3), forward, elapsed=0.25)
+    halves(wall, torch.zeros(1, 3), forward, elapsed=0.25)
+    whole(wall, torch.zeros(1, 3), forward)
+    # the oldest frame: seen two frames ago by `whole`, three by `halves`, the same wall points
+    assert torch.allclose(halves._points[0, 3], whole._points[0, 2], atol=1e-5)
+    assert not torch.allclose(halves._points[0, 2], whole._points[0, 2], atol=1e-3)
+
+
+def test_a_shielded_policy_driven_at_other_speeds_is_refused_and_export_can_drop_the_shield(shielded, tmp_path):
+    from torchrl_explore.control.run_folder import export_policy, load_policy
+    from torchrl_explore.deploy import DeployError, DepthPolicy, DriveConfig
+
+    with pytest.raises(DeployError, match="shield"):
+        DepthPolicy(shielded, DriveConfig(linear_speed=0.4))
+    bare = export_policy(shielded, tmp_path / "bare.pt", shield=False)
+    assert load_policy(bare)[2]["shield"] is None
+    DepthPolicy(bare, DriveConfig(linear_speed=0.4))  # no shield, any speed
+    assert load_policy(export_policy(shielded, tmp_path / "kept.pt"))[2]["shield"] == ShieldConfig(horizon=2)

@@ -131,11 +131,11 @@ def _export_policy(args) -> None:
         from .control.checkpointer import checkpoint_policy
 
         if shield is not True:
-            raise ValueError("export-policy: --shield goes with policy files; export the checkpoint first, then add it")
+            raise ValueError("export-policy: --shield and --no-shield go with policy files; export the checkpoint "
+                             "first, then export that file with one")
         path = checkpoint_policy(args.policy[0], args.out, half=not args.full_precision)
     else:
-        path = export_policy(args.policy, args.out, half=not args.full_precision,
-                             shield=None if shield is True else shield)
+        path = export_policy(args.policy, args.out, half=not args.full_precision, shield=shield)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
@@ -324,9 +324,11 @@ def build_parser() -> argparse.ArgumentParser:
                                                   "(or shipped names): one file whose Q-values are the mean of theirs")
     export.add_argument("out", help="where to write it, e.g. torchrl_explore/data/policies/<world>.pt")
     export.add_argument("--full-precision", action="store_true", help="keep the control weights in float32")
-    export.add_argument("--shield", metavar="JSON",
+    shield = export.add_mutually_exclusive_group()
+    shield.add_argument("--shield", metavar="JSON",
                         help="the copy carries a depth-memory safety shield with these options (a JSON object, "
                              "'{}' for the defaults), which evaluate and drive then apply to its commands")
+    shield.add_argument("--no-shield", action="store_true", help="the copy carries no shield (default: the source's)")
     export.set_defaults(func=_export_policy)
 
     plot = sub.add_parser("plot", help="write a run folder's PNG plots, or several seeds' together")

@@ -77,8 +77,10 @@ class GreedyPolicy:
         return self.perception(TensorDict({"depth": torch.as_tensor(depth)}, []))[self.key]
 
     @torch.no_grad()
-    def act(self, depth: np.ndarray) -> TensorDict:
-        """The actor's output (``action``, ``action_value``) for one frame; remembers the command (and the frame)."""
+    def act(self, depth: np.ndarray, elapsed: float | None = None) -> TensorDict:
+        """The actor's output (``action``, ``action_value``) for one frame; remembers the command (and the frame).
+        ``elapsed``: seconds since the last frame, for the shield's dead reckoning (``None``: one
+        simulator step)."""
         x = self.features(depth)
         history = self.history(x[None])[0] if self.history is not None else None
         td = actor_input(self.actor, x, self.last_action, history)
@@ -86,7 +88,7 @@ class GreedyPolicy:
             td = self.actor(td)
         if self.shield is not None:
             td["action"] = self.shield(torch.as_tensor(depth)[None], td["action_value"][None],
-                                       torch.tensor([self.last_action]))[0].to(td["action"].dtype)
+                                       torch.tensor([self.last_action]), elapsed)[0].to(td["action"].dtype)
         self.last_action = int(td["action"])
         return td
 

@@ -302,7 +302,7 @@ def _same_weights(a: dict, b: dict) -> bool:
 
 
 def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: bool = True,
-                  shield: ShieldConfig | None = None) -> Path:
+                  shield: ShieldConfig | bool = True) -> Path:
     """Copy a policy file for shipping: checked to load, control weights in half precision
     (half the size; the greedy actions of the shipped policies are unchanged, see the README).
 
@@ -310,8 +310,9 @@ def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: b
     Q-values are the mean of all their networks' (:class:`~.network.QEnsemble`; an ensemble among
     them gives each of its networks). They must be the same control network on the same
     perception weights; the copy keeps the first one's config, trained-on world and shield.
-    ``shield``: the copy carries this :class:`~.shield.ShieldConfig` instead (every greedy use of
-    the file, ``evaluate`` and ``drive``, then runs its commands through it).
+    ``shield``: ``True`` keeps the first file's (a run's own files have none), ``False`` leaves it
+    out, a :class:`~.shield.ShieldConfig` is the copy's (every greedy use of the file,
+    ``evaluate`` and ``drive``, then runs its commands through it).
 
     Raises:
         RunFolderError: a file that does not load, or ensemble members that differ (named).
@@ -332,7 +333,9 @@ def export_policy(src: str | os.PathLike | list, dst: str | os.PathLike, half: b
     members = [{k: v.half() if half else v for k, v in m.items()} for m in members]
     payload["control"] = members[0] if len(members) == 1 else members
     payload["exported_from"] = str(srcs[0]) if len(srcs) == 1 else [str(p) for p in srcs]
-    if shield is not None:
+    if shield is False:
+        payload.pop("shield", None)
+    elif shield is not True:
         payload["shield"] = shield.to_dict()
     with atomic_path(dst) as tmp:
         torch.save(payload, tmp)

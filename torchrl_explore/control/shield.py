@@ -30,7 +30,7 @@ from ..batched.motion import COMMAND_RESPONSE
 from ..batched.render import column_lateral, row_background
 from ..checks import is_number, is_whole
 from ..commands import REST
-from ..sim.config import CameraConfig, RobotConfig
+from ..sim.config import CameraConfig, RobotConfig, SimConfig
 
 #: A surface at the view's edge is followed through the edge column and the one this many kept
 #: columns further in; if they are more than ``EDGE_JUMP`` metres apart it is not one surface.
@@ -100,17 +100,23 @@ class DepthShield:
     its last frame (:data:`~torchrl_explore.commands.REST` at an episode's first); it returns the
     commands to run. :meth:`reset` forgets robots whose episode starts again.
 
+    Its motion model is the simulated robot's (0.25 m/s, 0.6 rad/s, measured per 0.5 s command):
+    on a robot driven at other speeds its memory and look-ahead would be wrong.
+
     Args:
         config: memory and look-ahead.
         min_depth: the env's crash distance (``EnvConfig.min_depth``).
         camera: the camera the frames come from (field of view, mount, floor).
         robot: its base radius.
+        period: seconds of one command of the motion model (the simulator's control period).
     """
 
     def __init__(self, config: ShieldConfig = ShieldConfig(), min_depth: float = 0.6,
-                 camera: CameraConfig = CameraConfig(), robot: RobotConfig = RobotConfig()):
+                 camera: CameraConfig = CameraConfig(), robot: RobotConfig = RobotConfig(),
+                 period: float = SimConfig().control_period):
         self.config = config
         self.camera = camera
+        self.period = period
         self.limit = min_depth + config.margin
         self.contact = robot.base_radius + config.contact_margin
         self.tan_h = math.tan(math.radians(camera.horizontal_fov_deg) / 2)
@@ -137,15 +143,18 @@ class DepthShield:
             self._valid[mask] = False
             self._previous[mask] = REST
 
-    def __call__(self, depth: torch.Tensor, action_value: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
+    def __call__(self, depth: torch.Tensor, action_value: torch.Tensor, last_action: torch.Tensor,
+                 elapsed: float | None = None) -> torch.Tensor:
         """The commands (N,) to run: per robot the allowed command with the highest Q-value.
 
         Args:
             depth: (N, H, W) this step's frames, metres (NaN: no reading).
             action_value: (N, 3) the network's Q-values of left, forward, right.
             last_action: (N,) the command run since each robot's last frame, or REST.
+            elapsed: seconds the last command ran since the last frame (a robot's camera gives
+                frames faster than the simulator's 0.5 s steps); ``None``: one control period.
         """
-        self._remember(depth, last_action)
+        self._remember(depth, last_action, elapsed)
         steps, room = self._look_ahead()  # (N, sequences) each
         first = self.first.to(steps.device)
         # a sequence's rank: its clear steps, then (a fraction below 1) how near it comes
@@ -161,7 +170,7 @@ class DepthShield:
         return chosen
 
     # -- memory ------------------------------------------------------------------------------------
-    def _remember(self, depth: torch.Tensor, last_action: torch.Tensor) -> None:
+    def _remember(self, depth: torch.Tensor, last_action: torch.Tensor, elapsed: float | None = None) -> None:
         n, h, w = depth.shape
         if (h, w) != (self.camera.height, self.camera.width):
             raise ValueError(f"the shield reads {self.camera.height}x{self.camera.width} frames, got {h}x{w}")
@@ -177,6 +186,8 @@ class DepthShield:
         last_action = last_action.to(device=device, dtype=torch.long)
         moved = last_action != REST
         step = torch.where(moved[:, None], self._response[self._previous, last_action.clamp(max=2)], 0.0)
+        if elapsed is not None:  # part of a step (or more): the same motion, for that long
+            step = step * (max(float(elapsed), 0.0) / self.period)
         self._points = _into_frame(self._points, step)
         self._previous = torch.where(moved, last_action, self._previous)
         # the oldest frame makes room for this one

@@ -106,7 +106,7 @@ def drive_bag(bag: str | os.PathLike, policy: DepthPolicy, out: str | os.PathLik
             stamp = message.log_time
             if channel.topic == t.depth:
                 frame = policy.frame(msg, where)
-                action = policy.act(frame)
+                action = policy.act(frame, stamp / 1e9)
                 reason = frame_stop(frame, safety)
                 if reason:  # the node stops here instead: its next command follows a stop
                     policy.rest()

@@ -158,7 +158,7 @@ class DriveNode:
             self._stop(reason, f"nearest valid reading {nearest:.2f} m (stop under {self.safety.stop_distance} m)",
                        stamp_ns=stamp_ns)
         else:
-            action = self.policy.act(frame)
+            action = self.policy.act(frame, stamp_ns / 1e9)
             self._publish(*action.twist, stamp_ns)
             self.stats.commands += 1
             if self._stopped_for is not None:

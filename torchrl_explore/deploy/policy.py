@@ -151,7 +151,14 @@ class DepthPolicy:
         self.policy_file = policy_path(policy_file)
         perception, actor, self.metadata = load_policy(self.policy_file)
         self.config = config
-        self._greedy = GreedyPolicy(perception, actor, self.metadata["shield"])
+        shield = self.metadata["shield"]
+        robot = RobotConfig()
+        if shield is not None and (config.linear_speed, config.angular_speed) != (robot.linear_speed, robot.angular_speed):
+            raise DeployError(f"{self.policy_file} carries a shield, which predicts the simulator's motion "
+                              f"({robot.linear_speed} m/s, {robot.angular_speed} rad/s): drive it at those speeds, or "
+                              f"export the policy without it (torchrl-explore export-policy POLICY OUT --no-shield)")
+        self._greedy = GreedyPolicy(perception, actor, shield)
+        self._last_stamp = None
         self._height, self._width = perception[0].config.frame_shape
 
     def frame(self, image, where: str = "depth image") -> np.ndarray:
@@ -184,9 +191,14 @@ class DepthPolicy:
         return depth[top:top + kh, left:left + kw]
 
     @torch.no_grad()
-    def act(self, frame: np.ndarray) -> Action:
-        """The greedy command of a :meth:`frame`, its Q-values and Twist."""
-        td = self._greedy.act(frame)
+    def act(self, frame: np.ndarray, stamp: float | None = None) -> Action:
+        """The greedy command of a :meth:`frame`, its Q-values and Twist. ``stamp``: the frame's
+        time, seconds: a policy file's shield (:class:`~torchrl_explore.control.shield.DepthShield`)
+        moves what it remembers by the last command for the time since the frame before; without
+        stamps it takes each frame as one 0.5 s simulator step."""
+        elapsed = stamp - self._last_stamp if stamp is not None and self._last_stamp is not None else None
+        self._last_stamp = stamp
+        td = self._greedy.act(frame, elapsed)
         command = int(td["action"])
         twist = Twist(self.config.linear_speed, TURN_SIGN[command] * self.config.angular_speed)
         return Action(command, td["action_value"].numpy().astype(np.float32), twist)
@@ -195,6 +207,7 @@ class DepthPolicy:
         """The robot was stopped: a policy that reads its last command (its earlier frames) starts again
         from rest (from the next frame)."""
         self._greedy.rest()
+        self._last_stamp = None
 
     def __call__(self, image, where: str = "depth image") -> Action:
         """:meth:`act` on the :meth:`frame` of one image."""
