@@ -7,11 +7,12 @@ how it moved since. The shield keeps, for every robot, the nearest obstacle read
 column of its last ``memory`` frames as points on the floor, moved into the robot's frame as it
 drives (dead reckoning with the pybullet robot's measured response to each command,
 :data:`~torchrl_explore.batched.motion.COMMAND_RESPONSE`). Before a command goes out it looks
-``horizon`` steps ahead along every sequence of commands and counts, per sequence, the steps before
-a remembered point would be in view nearer than the env's ``min_depth`` (plus ``margin``) or
-touch the base: the commands whose best sequence stays clear longest are allowed, and of those the
-one with the highest Q-value is taken. Where the network's own command is allowed (nearly always)
-nothing changes.
+ahead along every sequence of ``horizon`` commands, each then held for ``hold`` steps more, and
+counts per sequence the steps before a remembered point would be in view nearer than the env's
+``min_depth`` (plus ``margin``) or touch the base. The commands with a sequence that stays clear
+all the way are allowed, and of those the one with the highest Q-value goes out; where none has
+one, the command whose sequence stays clear longest, then keeps furthest from what is in the way.
+Where the network's own command is allowed (nearly always) nothing changes.
 
 It sees nothing the robot does not: the depth frames and its own commands, no map, no route, no
 pose. What it cannot see it takes as free (it never stops the robot, which the env ends as
