@@ -80,8 +80,8 @@ def test_the_shield_keeps_a_forward_only_network_off_the_walls_and_its_memory_is
     """In the circular corridor a network that always says forward crashes within 25 steps; the
     shield makes it follow the ring, and remembering 16 frames lasts longer than only the last."""
     bare = _drive("circular_corridor", None)
-    last_frame = _drive("circular_corridor", ShieldConfig(memory=1))
-    shielded = _drive("circular_corridor", ShieldConfig())
+    last_frame = _drive("circular_corridor", ShieldConfig(memory=1), steps=300)
+    shielded = _drive("circular_corridor", ShieldConfig(), steps=300)
     assert float(bare.max()) <= 25
     assert float(shielded.mean()) > 3 * float(bare.mean())
     assert float(shielded.mean()) > 1.5 * float(last_frame.mean())

@@ -61,7 +61,8 @@ def test_run_writes_the_run_folder_and_evaluate_reads_its_policy(tmp_path, perce
     report = json.loads(report_path.read_text())
     assert report["world"] == "room" and len(report["episodes"]) == 2
     assert set(report["episodes"][0]) == {"score", "steps", "cause", "distance", "laps", "route_fraction",
-                                           "progress", "loop", "outcome"}
+                                           "progress", "loop", "overridden", "outcome"}
+    assert report["shield"] is None and report["episodes"][0]["overridden"] == 0  # a run's policy has none
     assert report["mean_steps"] == sum(e["steps"] for e in report["episodes"]) / 2
     assert all(e["cause"] == "time_limit" or e["steps"] <= 5 for e in report["episodes"])
 

@@ -125,11 +125,11 @@ class DepthShield:
         #: base within the horizon: the look-ahead leaves those out (the widest step is 0.127 m)
         self.reach = 0.13 * (config.horizon + config.hold) + camera.mount_forward + max(
             self.limit * math.hypot(1, self.tan_h), self.contact)
-        #: the first command of each look-ahead sequence (:meth:`_clear_steps`' order)
+        #: the first command of each look-ahead sequence (:meth:`_look_ahead`'s order)
         self.first = torch.arange(3 ** config.horizon) // 3 ** (config.horizon - 1)
         self._points = None  # (N, memory, columns, 2) floor points in each robot's frame
         #: how far past the view's edges (m) a surface seen there is taken to go on
-        self._reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
+        self._edge_reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
         self.overrides = 0
         """Commands changed so far (the network's own command was not allowed)."""
         self.decisions = 0
@@ -177,7 +177,7 @@ class DepthShield:
             raise ValueError(f"the shield reads {self.camera.height}x{self.camera.width} frames, got {h}x{w}")
         stride, device = self.config.column_stride, depth.device
         if self._points is None or self._points.shape[0] != n or self._points.device != device:
-            columns = len(range(0, w, stride)) + 2 * len(self._reach)
+            columns = len(range(0, w, stride)) + 2 * len(self._edge_reach)
             self._points = torch.zeros(n, self.config.memory, columns, 2, device=device)
             self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
@@ -197,7 +197,7 @@ class DepthShield:
         near, seen = self._scan(depth[:, :, ::stride])
         f = self.camera.mount_forward
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
-        edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._reach)
+        edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._edge_reach)
                  for i, j in ((0, EDGE_SPAN), (-1, -1 - EDGE_SPAN))]
         self._points[:, 0] = torch.cat([points] + [e[0] for e in edges], 1)
         self._valid[:, 0] = torch.cat([seen] + [e[1] for e in edges], 1)
