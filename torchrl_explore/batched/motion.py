@@ -36,7 +36,8 @@ CONTACT_DISTANCE = 0.0025
 
 
 def step_poses(pose: torch.Tensor, previous: torch.Tensor, action: torch.Tensor, response: torch.Tensor) -> torch.Tensor:
-    """Poses (N, 3) after one command each.
+    """Poses (N, 3) after one command each (or (..., 3) after (...) commands: the shield's
+    look-ahead steps N robots' branches at once).
 
     Args:
         pose: (N, 3) x, y, yaw.
@@ -45,10 +46,10 @@ def step_poses(pose: torch.Tensor, previous: torch.Tensor, action: torch.Tensor,
         response: (4, 3, 3) :data:`COMMAND_RESPONSE` as a tensor on the poses' device.
     """
     d = response[previous, action]  # (N, 3)
-    c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
-    x = pose[:, 0] + c * d[:, 0] - s * d[:, 1]
-    y = pose[:, 1] + s * d[:, 0] + c * d[:, 1]
-    yaw = torch.remainder(pose[:, 2] + d[:, 2] + torch.pi, 2 * torch.pi) - torch.pi
+    c, s = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+    x = pose[..., 0] + c * d[..., 0] - s * d[..., 1]
+    y = pose[..., 1] + s * d[..., 0] + c * d[..., 1]
+    yaw = torch.remainder(pose[..., 2] + d[..., 2] + torch.pi, 2 * torch.pi) - torch.pi
     return torch.stack([x, y, yaw], -1)
 
 

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, fields
 
 import torch
 
-from ..batched.motion import COMMAND_RESPONSE
+from ..batched.motion import COMMAND_RESPONSE, step_poses
 from ..batched.render import column_lateral, row_background
 from ..checks import is_number, is_whole
 from ..commands import REST
@@ -239,7 +239,7 @@ class DepthShield:
                 clear, steps, room = (t.repeat_interleave(3, 1) for t in (clear, steps, room))
             else:  # then holds its last command
                 action = previous
-            pose = _advance(pose, self._response[previous, action])
+            pose = step_poses(pose, previous, action, self._response)
             previous = action
             cos, sin = torch.cos(pose[..., 2:]), torch.sin(pose[..., 2:])  # (N, B, 1)
             rel = points - pose[..., None, :2]  # (N, B, K, 2) from the base centre
@@ -266,14 +266,6 @@ def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach:
     direction = along / length.clamp(min=1e-4)
     reach = reach.to(edge.device)
     return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
-
-
-def _advance(pose: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """Poses (..., 3) after body-frame displacements (..., 3) (forward, left, turn)."""
-    cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
-    x = pose[..., 0] + cos * step[..., 0] - sin * step[..., 1]
-    y = pose[..., 1] + sin * step[..., 0] + cos * step[..., 1]
-    return torch.stack([x, y, pose[..., 2] + step[..., 2]], -1)
 
 
 def _into_frame(points: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
