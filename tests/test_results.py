@@ -194,7 +194,8 @@ routes in the pool)."""
 @pytest.mark.parametrize("path", SHIPPED + RESULTS, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     """Each shipped policy file loads, is at most 20 MB, names the world it was trained on, and
-    drives its world's first 60 steps in the pybullet env without a crash (its full evaluation:
+    drives its world's first 60 steps in the pybullet env without a crash, through its shield if it
+    carries one (its full evaluation:
     README, Results) — also those trained only on the batched backend (``batched/<world>-batched.pt``).
     The explorer, trained on random worlds, drives one it never saw: ``data/worlds/hexagon_ring.json``."""
     from torchrl_explore.control.evaluation import GreedyPolicy, run_episode
@@ -209,7 +210,7 @@ def test_shipped_policies_load_fit_the_size_limit_and_drive(path):
     else:
         assert meta["world"] == world
     env = CorridorEnv(world, start="fixed", max_episode_steps=60)
-    episode = run_episode(env, GreedyPolicy(perception, actor), max_steps=60, seed=0)
+    episode = run_episode(env, GreedyPolicy(perception, actor, meta["shield"]), max_steps=60, seed=0)
     env.close()
     if world == "straight_corridor":  # a dead end: driving it means reaching the end wall
         assert episode.route_fraction >= 0.9, episode
@@ -263,7 +264,7 @@ def test_evaluate_trace_writes_every_step_with_q_values_and_the_experts_command(
     report_path = tmp_path / "eval.json"
     assert cli_main(["evaluate", "--policy", "explorer", "--world", "circular_corridor", "--episodes", "2",
                      "--max-steps", "12", "--backend", backend, "--trace", str(tmp_path / "trace"),
-                     "--json", str(report_path)]) == 0
+                     "--json", str(report_path), "--no-shield"]) == 0  # the network's own commands
     report = json.loads(report_path.read_text())
     with open(report["trace"], newline="") as f:
         rows = list(csv.reader(f))
