@@ -89,16 +89,20 @@ def test_the_shield_keeps_a_forward_only_network_off_the_walls_and_its_memory_is
 
 def test_where_the_view_is_clear_the_network_s_command_goes_out():
     """An empty view (nothing nearer than the floor): every command is allowed, so each robot's
-    command is its Q-values' argmax, whatever they are, and nothing counts as overridden."""
+    command is its Q-values' argmax, whatever they are, and nothing counts as overridden; holes in
+    the frame (0, a Kinect's no-reading, or NaN; a tenth of the pixels) are no obstacle."""
     from torchrl_explore.batched.render import row_background
     from torchrl_explore.sim.config import CameraConfig
 
     empty = row_background(CameraConfig())[None, :, None].expand(5, -1, 160).clone()
+    holes = torch.rand(empty.shape, generator=torch.Generator().manual_seed(1)) < 0.1
+    with_holes = [empty.masked_fill(holes, 0.0), empty.masked_fill(holes, math.nan)]
     shield = DepthShield()
     q = torch.randn(5, 3, generator=torch.Generator().manual_seed(0))
-    for last in (torch.full((5,), REST), q.argmax(-1)):
-        assert torch.equal(shield(empty, q, last), q.argmax(-1))
-    assert shield.overrides == 0 and shield.decisions == 10
+    for frame in (empty, *with_holes):
+        for last in (torch.full((5,), REST), q.argmax(-1)):
+            assert torch.equal(shield(frame, q, last), q.argmax(-1))
+    assert shield.overrides == 0 and shield.decisions == 30
 
 
 def test_a_wall_ahead_is_not_driven_into_and_a_reset_robot_forgets_it():
@@ -168,9 +172,9 @@ def shielded(tmp_path_factory):
 
 def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_path):
     """``export-policy --shield``: the file's shield is what ``evaluate`` (both backends) and
-    ``drive`` use (the shipped explorer carries the default one), ``shield=False`` drives the
-    network alone (the results table tells the two apart), and a malformed shield in a file is one
-    error naming it."""
+    ``drive`` use (the shipped explorer carries none), ``shield=False`` drives the network alone
+    (the results table tells the two apart), and a malformed shield in a file is one error naming
+    it."""
     from torchrl_explore.batched.evaluation import run_batched_episodes
     from torchrl_explore.control.evaluation import evaluate_policy
     from torchrl_explore.control.results import summarise
@@ -178,8 +182,7 @@ def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_pa
     from torchrl_explore.deploy import DepthPolicy
 
     assert load_policy(shielded)[2]["shield"] == ShieldConfig(horizon=2)
-    for name in ("explorer", "explorer-s1", "explorer-s2"):  # the shipped explorer's three files
-        assert load_policy(__import__("torchrl_explore").control.shipped.policy_path(name))[2]["shield"] == ShieldConfig()
+    assert load_policy(__import__("torchrl_explore").control.shipped.policy_path("explorer"))[2]["shield"] is None
     for run_episodes in (None, run_batched_episodes):
         report = evaluate_policy(shielded, "circular_corridor", episodes=1, max_steps=20, progress=False,
                                  run_episodes=run_episodes)

@@ -203,8 +203,9 @@ class DepthShield:
         self._valid[:, 0] = torch.cat([seen] + [e[1] for e in edges], 1)
 
     def _scan(self, depth: torch.Tensor):
-        """Per column the nearest reading nearer than the floor (N, columns), and whether there is one."""
-        obstacle = depth < (self._background[None, :, None] - FLOOR_SLACK)  # NaN compares False
+        """Per column the nearest reading nearer than the floor (N, columns), and whether there is one.
+        A hole (0, as a Kinect or a ROS depth image reports no reading, or NaN) is no reading."""
+        obstacle = (depth > 0) & (depth < (self._background[None, :, None] - FLOOR_SLACK))  # NaN compares False
         near = torch.where(obstacle, depth, torch.full_like(depth, math.inf)).amin(1)
         seen = torch.isfinite(near)
         return torch.where(seen, near, 0.0), seen
