@@ -31,6 +31,7 @@ from ..batched.motion import COMMAND_RESPONSE, step_poses
 from ..batched.render import column_lateral, row_background
 from ..checks import is_number, is_whole
 from ..commands import REST
+from ..perception.model import has_reading
 from ..sim.config import CameraConfig, RobotConfig, SimConfig
 
 #: A surface at the view's edge is followed through the edge column and the one this many kept
@@ -203,9 +204,9 @@ class DepthShield:
         self._valid[:, 0] = torch.cat([seen] + [e[1] for e in edges], 1)
 
     def _scan(self, depth: torch.Tensor):
-        """Per column the nearest reading nearer than the floor (N, columns), and whether there is one.
-        A hole (0, as a Kinect or a ROS depth image reports no reading, or NaN) is no reading."""
-        obstacle = (depth > 0) & (depth < (self._background[None, :, None] - FLOOR_SLACK))  # NaN compares False
+        """Per column the nearest reading nearer than the floor (N, columns), and whether there is one
+        (a hole, 0 or NaN, is no reading)."""
+        obstacle = has_reading(depth) & (depth < (self._background[None, :, None] - FLOOR_SLACK))
         near = torch.where(obstacle, depth, torch.full_like(depth, math.inf)).amin(1)
         seen = torch.isfinite(near)
         return torch.where(seen, near, 0.0), seen

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .model import has_reading
+
 
 def kinect_noise_sigma(depth: torch.Tensor) -> torch.Tensor:
     """Axial noise standard deviation of a Kinect v1 at depth ``depth`` metres (Nguyen et al. 2012)."""
@@ -40,7 +42,7 @@ class KinectNoise:
             depth: one frame or a batch of them; not modified (returned as is when both knobs are 0).
             generator: the random source (seeded, for reproducible training and evaluation).
         """
-        valid = torch.isfinite(depth) & (depth > 0)
+        valid = has_reading(depth)
         if self.scale > 0:
             noise = torch.randn(depth.shape, generator=generator, device=depth.device)
             noisy = depth + self.scale * kinect_noise_sigma(depth) * noise

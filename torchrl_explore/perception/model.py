@@ -99,6 +99,12 @@ class PerceptionConfig:
         return cls(**d)
 
 
+def has_reading(depth: torch.Tensor) -> torch.Tensor:
+    """Where a depth frame (metres) has a reading: a hole is 0 (as OpenNI / Kinect raw and the
+    Kinect noise model report one) or NaN, and every consumer of frames must read both alike."""
+    return torch.isfinite(depth) & (depth > 0)
+
+
 def preprocess_depth(depth: torch.Tensor, config: PerceptionConfig) -> torch.Tensor:
     """Metric depth frames ``(..., H, W)`` -> CNN input ``(..., 1, H, W)`` float32 in [0, 1].
 
@@ -119,7 +125,7 @@ def preprocess_depth(depth: torch.Tensor, config: PerceptionConfig) -> torch.Ten
             f"got {tuple(depth.shape)}"
         )
     depth = depth.to(torch.float32)
-    invalid = ~torch.isfinite(depth) | (depth <= 0)
+    invalid = ~has_reading(depth)
     fill = 0.0 if config.invalid == "zero" else config.max_range
     depth = torch.where(invalid, fill, depth).clamp_(0.0, config.max_range) / config.max_range
     return depth.unsqueeze(-3)
