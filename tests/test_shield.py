@@ -29,32 +29,39 @@ def _world_points(shield: DepthShield, pose: torch.Tensor):
     return torch.stack([x, y], -1), valid
 
 
-@pytest.mark.parametrize("extend, share", [(0.0, 0.99), (0.5, 0.9)])
-def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, share):
+@pytest.mark.parametrize("extend, within, share, noisy", [(0.0, 0.02, 0.99, False), (0.5, 0.02, 0.9, False),
+                                                        (0.0, 0.10, 0.99, True)])
+def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, within, share, noisy):
     """Dead reckoning and camera geometry together: 16 steps on, every remembered point (the
     frames' nearest obstacle per column, moved by the commands since; surfaces followed past the
     view's edges: a guess, wrong past a wall's end) is within 2 cm of a wall or obstacle of
     complex_world (robots driven by random Q-values through the shield, so that most stay in
-    their episode). Fails with a mirrored
-    column, a missing camera offset or a wrong turn direction in the memory's update."""
+    their episode). Fails with a mirrored column, a missing camera offset or a wrong turn
+    direction in the memory's update. Through the Kinect noise model, within 10 cm (the noise
+    itself, sigma up to 2.6 cm at 4 m): fails with a floor margin that does not grow with range,
+    where the far floor's noise reads as obstacles (a fixed 2 cm: 77% of the points)."""
+    from torchrl_explore.perception.depth_noise import KinectNoise
+
     torch.manual_seed(0)
     env = BatchedCorridorEnv("complex_world", num_envs=6, seed=1, start="route", max_episode_steps=100)
     shield = DepthShield(ShieldConfig(extend=extend))
+    noise = torch.Generator().manual_seed(3)
+    see = (lambda depth: KinectNoise().corrupt(depth, noise)) if noisy else (lambda depth: depth)
     td, last = env.reset(), torch.full((6,), REST)
     alive = torch.ones(6, dtype=torch.bool)
     preferences = torch.randn(16, 6, 3, generator=torch.Generator().manual_seed(2))  # a network's whims
     for q in preferences:
-        td["action"] = last = shield(td["depth"], q, last)
+        td["action"] = last = shield(see(td["depth"]), q, last)
         td = env.step(td)["next"]
         alive &= ~td["done"][:, 0]
-    shield(td["depth"], torch.zeros(6, 3), last)  # remember the last frame too
+    shield(see(td["depth"]), torch.zeros(6, 3), last)  # remember the last frame too
     assert int(alive.sum()) >= 3
     points, valid = _world_points(shield, td["info", "pose"])
     world = torch.zeros(6, dtype=torch.long)
     gap = motion.clearance(env.packed, world, points).abs()
     kept = valid & alive[:, None]
     assert int(kept.sum()) > 1000
-    assert float((gap[kept] < 0.02).float().mean()) > share
+    assert float((gap[kept] < within).float().mean()) > share
 
 
 def _drive(world, config, steps=150, n=8, seed=0):

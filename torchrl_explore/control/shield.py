@@ -31,6 +31,7 @@ from ..batched.motion import COMMAND_RESPONSE, step_poses
 from ..batched.render import column_lateral, row_background
 from ..checks import is_number, is_whole
 from ..commands import REST
+from ..perception.depth_noise import kinect_noise_sigma
 from ..perception.model import has_reading
 from ..sim.config import CameraConfig, RobotConfig, SimConfig
 
@@ -41,9 +42,15 @@ EDGE_JUMP = 0.3
 #: Spacing (m) of the points laid along a surface past the view's edge (``ShieldConfig.extend``).
 EXTEND_SPACING = 0.05
 
-#: A pixel reads an obstacle when it is this much nearer (m) than the floor (or the empty view)
-#: its row would see with nothing in the way; the floor's own readings are never obstacles.
+#: A pixel reads an obstacle when it is nearer than the floor (or the empty view) its row would
+#: see with nothing in the way, by ``FLOOR_SLACK`` metres plus ``FLOOR_SIGMAS`` times a Kinect
+#: v1's depth noise at that range: the noise grows with range (sigma 2.6 cm at 4 m), and with a
+#: fixed 2 cm a real sensor's far floor reads as obstacles (about one pixel in seven), which the
+#: memory then carries within reach. At 5 sigma a pixel of floor reads as one about 3 times in
+#: 10 million; on exact frames nothing within 3.9 m changes (an obstacle's face reads the same
+#: depth in every row of its column, and the rows above the floor line clear the margin).
 FLOOR_SLACK = 0.02
+FLOOR_SIGMAS = 5.0
 
 
 @dataclass(frozen=True)
@@ -184,7 +191,8 @@ class DepthShield:
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
             self._response = torch.tensor(COMMAND_RESPONSE, device=device)
             self._lateral = column_lateral(self.camera).to(device)[::stride]
-            self._background = row_background(self.camera).to(device)
+            background = row_background(self.camera).to(device)
+            self._floor_line = background - FLOOR_SLACK - FLOOR_SIGMAS * kinect_noise_sigma(background)
         last_action = last_action.to(device=device, dtype=torch.long)
         moved = last_action != REST
         step = torch.where(moved[:, None], self._response[self._previous, last_action.clamp(max=2)], 0.0)
@@ -206,7 +214,7 @@ class DepthShield:
     def _scan(self, depth: torch.Tensor):
         """Per column the nearest reading nearer than the floor (N, columns), and whether there is one
         (a hole, 0 or NaN, is no reading)."""
-        obstacle = has_reading(depth) & (depth < (self._background[None, :, None] - FLOOR_SLACK))
+        obstacle = has_reading(depth) & (depth < self._floor_line[None, :, None])
         near = torch.where(obstacle, depth, torch.full_like(depth, math.inf)).amin(1)
         seen = torch.isfinite(near)
         return torch.where(seen, near, 0.0), seen
@@ -279,4 +287,4 @@ def _into_frame(points: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
     return torch.stack([cos * x + sin * y, cos * y - sin * x], -1)
 
 
-__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FLOOR_SLACK", "ShieldConfig"]
+__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
