@@ -295,3 +295,25 @@ def test_a_shielded_policy_driven_at_other_speeds_is_refused_and_export_can_drop
     assert load_policy(bare)[2]["shield"] is None
     DepthPolicy(bare, DriveConfig(linear_speed=0.4))  # no shield, any speed
     assert load_policy(export_policy(shielded, tmp_path / "kept.pt"))[2]["shield"] == ShieldConfig(horizon=2)
+
+
+@pytest.mark.parametrize("horizon, hold", [(3, 5), (2, 0), (1, 4)])
+def test_the_look_ahead_s_poses_are_each_sequence_driven_step_by_step(horizon, hold):
+    """The look-ahead reads every sequence's poses from one table per command before it: each
+    sequence's steps there are its own commands (``horizon`` branching, the last held ``hold``
+    steps) driven one by one through the motion model from the robot's pose."""
+    from torchrl_explore.batched.motion import COMMAND_RESPONSE, step_poses
+    from torchrl_explore.control.shield import _plans
+
+    response = torch.tensor(COMMAND_RESPONSE)
+    plans, steps_of = _plans(horizon, hold, response)
+    assert steps_of.shape == (3 ** horizon, horizon + hold)
+    for before in range(4):
+        for sequence in range(3 ** horizon):
+            commands = [sequence // 3 ** (horizon - 1 - j) % 3 for j in range(horizon)]
+            commands += commands[-1:] * hold
+            pose, previous = torch.zeros(1, 3), torch.tensor([before])
+            for step, command in enumerate(commands):
+                pose = step_poses(pose, previous, torch.tensor([command]), response)
+                previous = torch.tensor([command])
+                assert torch.allclose(plans[before, steps_of[sequence, step]], pose[0], atol=1e-6)

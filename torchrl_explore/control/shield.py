@@ -41,6 +41,8 @@ EDGE_SPAN = 4
 EDGE_JUMP = 0.3
 #: Spacing (m) of the points laid along a surface past the view's edge (``ShieldConfig.extend``).
 EXTEND_SPACING = 0.05
+#: Where (m) the look-ahead puts the points that do not count: out of reach of every pose.
+FAR = 1e6
 
 #: A pixel reads an obstacle when it is nearer than the floor (or the empty view) its row would
 #: see with nothing in the way, by ``FLOOR_SLACK`` metres plus ``FLOOR_SIGMAS`` times a Kinect
@@ -135,6 +137,7 @@ class DepthShield:
             self.limit * math.hypot(1, self.tan_h), self.contact)
         #: the first command of each look-ahead sequence (:meth:`_look_ahead`'s order)
         self.first = torch.arange(3 ** config.horizon) // 3 ** (config.horizon - 1)
+        self._plans, self._steps_of = _plans(config.horizon, config.hold, torch.tensor(COMMAND_RESPONSE))
         self._points = None  # (N, memory, columns, 2) floor points in each robot's frame
         #: how far past the view's edges (m) a surface seen there is taken to go on
         self._edge_reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
@@ -225,45 +228,57 @@ class DepthShield:
         ``i // 3 ** (horizon - 1)``): how many of its steps stay clear of every remembered point,
         and its room, the least over its steps of how far (m) the nearest point in view is beyond
         ``min_depth`` + margin or the nearest point beyond the base's reach (negative: inside).
-        The sequences are grown as a tree, so a prefix's poses are checked once."""
+        The sequences' poses depend only on the command before them (:func:`_plans`), so every
+        point is seen from every pose at once, in one batched matrix product."""
         n, device = self._points.shape[0], self._points.device
         points, valid = self._points.reshape(n, -1, 2), self._valid.reshape(n, -1)
         # only the points within reach, packed to the front (the cost grows with the points checked)
         valid = valid & (points.square().sum(-1) < self.reach ** 2)
         kept = max(int(valid.sum(1).max()), 1)
         order = valid.to(torch.uint8).argsort(dim=1, descending=True, stable=True)[:, :kept]
-        points = points.gather(1, order[..., None].expand(n, kept, 2))[:, None]  # (N, 1, K, 2) against (N, B) poses
-        valid = valid.gather(1, order)[:, None]
-        pose = torch.zeros(n, 1, 3, device=device)
-        previous = self._previous[:, None]
-        clear = torch.ones(n, 1, dtype=torch.bool, device=device)
-        steps = torch.zeros(n, 1, dtype=torch.long, device=device)
-        room = torch.full((n, 1), math.inf, device=device)
-        far = torch.full((), math.inf, device=device)
-        commands = torch.arange(3, device=device)
-        for k in range(self.config.horizon + self.config.hold):
-            if k < self.config.horizon:  # every branch splits into the three commands
-                branches = pose.shape[1] * 3
-                action = commands.repeat(pose.shape[1])[None].expand(n, branches)
-                pose, previous = pose.repeat_interleave(3, 1), previous.repeat_interleave(3, 1)
-                clear, steps, room = (t.repeat_interleave(3, 1) for t in (clear, steps, room))
-            else:  # then holds its last command
-                action = previous
-            pose = step_poses(pose, previous, action, self._response)
-            previous = action
-            cos, sin = torch.cos(pose[..., 2:]), torch.sin(pose[..., 2:])  # (N, B, 1)
-            rel = points - pose[..., None, :2]  # (N, B, K, 2) from the base centre
-            ahead = rel[..., 0] * cos + rel[..., 1] * sin
-            side = rel[..., 1] * cos - rel[..., 0] * sin
-            depth = ahead - self.camera.mount_forward  # planar depth from the eye
-            in_view = (depth > 0) & (side.abs() <= depth * self.tan_h)
-            view_room = torch.where(valid & in_view, depth - self.limit, far).amin(-1)
-            base_room = torch.where(valid, torch.hypot(ahead, side) - self.contact, far).amin(-1)
-            here = torch.minimum(view_room, base_room)  # (N, B)
-            clear = clear & (here >= 0)
-            steps = steps + clear.long()
-            room = torch.minimum(room, here)
-        return steps, room
+        points = points.gather(1, order[..., None].expand(n, kept, 2))  # (N, K, 2)
+        # a point that does not count is put out of reach of every pose
+        points = torch.where(valid.gather(1, order)[..., None], points, torch.full((), FAR, device=device))
+        if self._plans.device != device:
+            self._plans, self._steps_of = self._plans.to(device), self._steps_of.to(device)
+        pose = self._plans[self._previous]  # (N, P, 3): every distinct pose of the sequences' steps
+        cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+        # a point p from pose (x, y, yaw): (ahead, side) = R(-yaw) (p - (x, y)) = p R' - R(-yaw) (x, y)
+        rotate = torch.cat([torch.stack([cos, sin], 1), torch.stack([-sin, cos], 1)], 2)  # (N, 2, 2P)
+        offset = torch.cat([pose[..., 0] * cos + pose[..., 1] * sin, pose[..., 1] * cos - pose[..., 0] * sin], 1)
+        seen = torch.bmm(points, rotate) - offset[:, None]  # (N, K, 2P): ahead, then side
+        poses = pose.shape[1]
+        ahead, side = seen[..., :poses], seen[..., poses:]
+        depth = ahead - self.camera.mount_forward  # planar depth from the eye
+        in_view = (depth > 0) & (side.abs() <= depth * self.tan_h)
+        view_room = torch.where(in_view, depth, torch.full((), math.inf, device=device)).amin(1) - self.limit
+        base_room = seen.square().unflatten(-1, (2, poses)).sum(2).amin(1).sqrt() - self.contact
+        here = torch.minimum(view_room, base_room)[:, self._steps_of]  # (N, sequences, steps)
+        steps = (here >= 0).long().cumprod(-1).sum(-1)
+        return steps, here.amin(-1)
+
+
+def _plans(horizon: int, hold: int, response: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every pose the look-ahead can reach, from (0, 0, 0), for each command before it (0-2 or
+    :data:`~torchrl_explore.commands.REST`; the motion model's response to a command depends on
+    the one before): (4, P, 3), the distinct poses of the sequences' steps (3, then 9, then 3 **
+    horizon a step), and (3 ** horizon, horizon + hold) which of them each sequence's steps are
+    (``horizon`` commands branching, the last then held ``hold`` steps)."""
+    plans, steps_of, pose, previous, first = [], [], torch.zeros(4, 1, 3), torch.arange(4)[:, None], 0
+    sequences = torch.arange(3 ** horizon)
+    for k in range(horizon + hold):
+        if k < horizon:  # every branch splits into the three commands
+            branches = pose.shape[1] * 3
+            action = torch.arange(3).repeat(pose.shape[1])[None].expand(4, branches)
+            pose, previous = pose.repeat_interleave(3, 1), previous.repeat_interleave(3, 1)
+        else:  # then holds its last command
+            action = previous
+        pose = step_poses(pose, previous, action, response)
+        previous = action
+        plans.append(pose)
+        steps_of.append(first + sequences // 3 ** (horizon - min(k + 1, horizon)))
+        first += pose.shape[1]
+    return torch.cat(plans, 1), torch.stack(steps_of, 1)
 
 
 def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
