@@ -179,8 +179,8 @@ def shielded(tmp_path_factory):
 
 def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_path):
     """``export-policy --shield``: the file's shield is what ``evaluate`` (both backends) and
-    ``drive`` use (the shipped explorer carries none), ``shield=False`` drives the network alone
-    (the results table tells the two apart), and a malformed shield in a file is one error naming
+    ``drive`` use (the shipped explorer carries the default one), ``shield=False`` drives the
+    network alone (the results table tells the two apart), and a malformed shield in a file is one error naming
     it."""
     from torchrl_explore.batched.evaluation import run_batched_episodes
     from torchrl_explore.control.evaluation import evaluate_policy
@@ -189,7 +189,8 @@ def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_pa
     from torchrl_explore.deploy import DepthPolicy
 
     assert load_policy(shielded)[2]["shield"] == ShieldConfig(horizon=2)
-    assert load_policy(__import__("torchrl_explore").control.shipped.policy_path("explorer"))[2]["shield"] is None
+    for name in ("explorer", "explorer-s1", "explorer-s2"):  # the shipped explorer's three files
+        assert load_policy(__import__("torchrl_explore").control.shipped.policy_path(name))[2]["shield"] == ShieldConfig()
     for run_episodes in (None, run_batched_episodes):
         report = evaluate_policy(shielded, "circular_corridor", episodes=1, max_steps=20, progress=False,
                                  run_episodes=run_episodes)
