@@ -43,6 +43,8 @@ EDGE_JUMP = 0.3
 EXTEND_SPACING = 0.05
 #: Where (m) the look-ahead puts the points that do not count: out of reach of every pose.
 FAR = 1e6
+#: Points x poses the look-ahead takes at a time (robots are grouped to stay under it).
+LOOK_AHEAD_CHUNK = 1 << 18
 
 #: A pixel reads an obstacle when it is nearer than the floor (or the empty view) its row would
 #: see with nothing in the way, by ``FLOOR_SLACK`` metres plus ``FLOOR_SIGMAS`` times a Kinect
@@ -242,20 +244,29 @@ class DepthShield:
         if self._plans.device != device:
             self._plans, self._steps_of = self._plans.to(device), self._steps_of.to(device)
         pose = self._plans[self._previous]  # (N, P, 3): every distinct pose of the sequences' steps
+        # on a CPU robots a few at a time: all at once would spill the points-by-poses arrays out
+        # of its cache (64 robots: twice as slow as the loop over steps this replaced)
+        chunk = n if device.type == "cuda" else max(1, LOOK_AHEAD_CHUNK // (kept * pose.shape[1]))
+        room = torch.cat([self._room(points[i:i + chunk], pose[i:i + chunk]) for i in range(0, n, chunk)])
+        here = room[:, self._steps_of]  # (N, sequences, steps)
+        steps = (here >= 0).long().cumprod(-1).sum(-1)
+        return steps, here.amin(-1)
+
+    def _room(self, points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """(n, P): from each pose (n, P, 3), how far (m) the nearest of the points (n, K, 2) in view
+        is beyond ``min_depth`` + margin or the nearest beyond the base's reach (negative: inside)."""
         cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
         # a point p from pose (x, y, yaw): (ahead, side) = R(-yaw) (p - (x, y)) = p R' - R(-yaw) (x, y)
-        rotate = torch.cat([torch.stack([cos, sin], 1), torch.stack([-sin, cos], 1)], 2)  # (N, 2, 2P)
+        rotate = torch.cat([torch.stack([cos, sin], 1), torch.stack([-sin, cos], 1)], 2)  # (n, 2, 2P)
         offset = torch.cat([pose[..., 0] * cos + pose[..., 1] * sin, pose[..., 1] * cos - pose[..., 0] * sin], 1)
-        seen = torch.bmm(points, rotate) - offset[:, None]  # (N, K, 2P): ahead, then side
+        seen = torch.bmm(points, rotate) - offset[:, None]  # (n, K, 2P): ahead, then side
         poses = pose.shape[1]
         ahead, side = seen[..., :poses], seen[..., poses:]
         depth = ahead - self.camera.mount_forward  # planar depth from the eye
         in_view = (depth > 0) & (side.abs() <= depth * self.tan_h)
-        view_room = torch.where(in_view, depth, torch.full((), math.inf, device=device)).amin(1) - self.limit
+        view_room = torch.where(in_view, depth, torch.full((), math.inf, device=depth.device)).amin(1) - self.limit
         base_room = seen.square().unflatten(-1, (2, poses)).sum(2).amin(1).sqrt() - self.contact
-        here = torch.minimum(view_room, base_room)[:, self._steps_of]  # (N, sequences, steps)
-        steps = (here >= 0).long().cumprod(-1).sum(-1)
-        return steps, here.amin(-1)
+        return torch.minimum(view_room, base_room)
 
 
 def _plans(horizon: int, hold: int, response: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
