@@ -70,7 +70,8 @@ def test_a_policy_file_keeps_the_input_and_the_greedy_policy_feeds_its_own_comma
     at_rest_only = [int(actor.module[0].module(policy.features(f), torch.tensor(REST)).argmax()) for f in frames]
     assert at_rest_only != expected  # the policy above does depend on it: this test would see it ignored
     q_rest = torch.stack([actor.module[0].module(policy.features(f), torch.tensor(REST)) for f in frames])
-    assert mean_q(actor, torch.stack([policy.features(f) for f in frames])) == pytest.approx(q_rest.mean(0).tolist())
+    # float32: one batch against eight single frames differ in the last bits (1e-10 on a Q-value of 3e-4)
+    assert mean_q(actor, torch.stack([policy.features(f) for f in frames])) == pytest.approx(q_rest.mean(0).tolist(), abs=1e-6)
 
 
 def test_a_policy_file_without_the_key_loads_as_a_network_without_the_input(tmp_path):
