@@ -180,8 +180,8 @@ def shielded(tmp_path_factory):
 def test_a_policy_file_carries_its_shield_to_evaluate_and_drive(shielded, tmp_path):
     """``export-policy --shield``: the file's shield is what ``evaluate`` (both backends) and
     ``drive`` use (the shipped explorer carries the default one), ``shield=False`` drives the
-    network alone (the results table tells the two apart), and a malformed shield in a file is one error naming
-    it."""
+    network alone (the results table tells the two apart), and a malformed shield in a file is one
+    error naming it."""
     from torchrl_explore.batched.evaluation import run_batched_episodes
     from torchrl_explore.control.evaluation import evaluate_policy
     from torchrl_explore.control.results import summarise

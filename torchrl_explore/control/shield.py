@@ -139,7 +139,9 @@ class DepthShield:
             self.limit * math.hypot(1, self.tan_h), self.contact)
         #: the first command of each look-ahead sequence (:meth:`_look_ahead`'s order)
         self.first = torch.arange(3 ** config.horizon) // 3 ** (config.horizon - 1)
-        self._plans, self._steps_of = _plans(config.horizon, config.hold, torch.tensor(COMMAND_RESPONSE))
+        plans, self._steps_of = _plans(config.horizon, config.hold, torch.tensor(COMMAND_RESPONSE))
+        #: per command before: every look-ahead pose's view of a point p as p @ rotate - offset
+        self._rotate, self._offset = _pose_views(plans)
         self._points = None  # (N, memory, columns, 2) floor points in each robot's frame
         #: how far past the view's edges (m) a surface seen there is taken to go on
         self._edge_reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
@@ -195,6 +197,8 @@ class DepthShield:
             self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
             self._response = torch.tensor(COMMAND_RESPONSE, device=device)
+            self._rotate, self._offset, self._steps_of = (
+                t.to(device) for t in (self._rotate, self._offset, self._steps_of))
             self._lateral = column_lateral(self.camera).to(device)[::stride]
             background = row_background(self.camera).to(device)
             self._floor_line = background - FLOOR_SLACK - FLOOR_SIGMAS * kinect_noise_sigma(background)
@@ -241,26 +245,23 @@ class DepthShield:
         points = points.gather(1, order[..., None].expand(n, kept, 2))  # (N, K, 2)
         # a point that does not count is put out of reach of every pose
         points = torch.where(valid.gather(1, order)[..., None], points, torch.full((), FAR, device=device))
-        if self._plans.device != device:
-            self._plans, self._steps_of = self._plans.to(device), self._steps_of.to(device)
-        pose = self._plans[self._previous]  # (N, P, 3): every distinct pose of the sequences' steps
+        # every distinct pose of the sequences' steps, from each robot's last command
+        rotate, offset = self._rotate[self._previous], self._offset[self._previous]  # (N, 2, 2P), (N, 2P)
         # on a CPU robots a few at a time: all at once would spill the points-by-poses arrays out
         # of its cache (64 robots: twice as slow as the loop over steps this replaced)
-        chunk = n if device.type == "cuda" else max(1, LOOK_AHEAD_CHUNK // (kept * pose.shape[1]))
-        room = torch.cat([self._room(points[i:i + chunk], pose[i:i + chunk]) for i in range(0, n, chunk)])
+        chunk = n if device.type == "cuda" else max(1, LOOK_AHEAD_CHUNK // (kept * offset.shape[1] // 2))
+        room = torch.cat([self._room(points[i:i + chunk], rotate[i:i + chunk], offset[i:i + chunk])
+                          for i in range(0, n, chunk)])
         here = room[:, self._steps_of]  # (N, sequences, steps)
         steps = (here >= 0).long().cumprod(-1).sum(-1)
         return steps, here.amin(-1)
 
-    def _room(self, points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-        """(n, P): from each pose (n, P, 3), how far (m) the nearest of the points (n, K, 2) in view
-        is beyond ``min_depth`` + margin or the nearest beyond the base's reach (negative: inside)."""
-        cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
-        # a point p from pose (x, y, yaw): (ahead, side) = R(-yaw) (p - (x, y)) = p R' - R(-yaw) (x, y)
-        rotate = torch.cat([torch.stack([cos, sin], 1), torch.stack([-sin, cos], 1)], 2)  # (n, 2, 2P)
-        offset = torch.cat([pose[..., 0] * cos + pose[..., 1] * sin, pose[..., 1] * cos - pose[..., 0] * sin], 1)
+    def _room(self, points: torch.Tensor, rotate: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """(n, P): from each of P poses (their :func:`_pose_views`, (n, 2, 2P) and (n, 2P)), how far
+        (m) the nearest of the points (n, K, 2) in view is beyond ``min_depth`` + margin or the
+        nearest beyond the base's reach (negative: inside)."""
         seen = torch.bmm(points, rotate) - offset[:, None]  # (n, K, 2P): ahead, then side
-        poses = pose.shape[1]
+        poses = offset.shape[1] // 2
         ahead, side = seen[..., :poses], seen[..., poses:]
         depth = ahead - self.camera.mount_forward  # planar depth from the eye
         in_view = (depth > 0) & (side.abs() <= depth * self.tan_h)
@@ -290,6 +291,16 @@ def _plans(horizon: int, hold: int, response: torch.Tensor) -> tuple[torch.Tenso
         steps_of.append(first + sequences // 3 ** (horizon - min(k + 1, horizon)))
         first += pose.shape[1]
     return torch.cat(plans, 1), torch.stack(steps_of, 1)
+
+
+def _pose_views(pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Poses (..., P, 3) as what turns a point p into its (ahead, side) from each of them:
+    R(-yaw) (p - (x, y)) = p @ rotate - offset, with rotate (..., 2, 2P) and offset (..., 2P)
+    (the P aheads, then the P sides), so that all poses see all points in one matrix product."""
+    cos, sin = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
+    rotate = torch.cat([torch.stack([cos, sin], -2), torch.stack([-sin, cos], -2)], -1)
+    offset = torch.cat([pose[..., 0] * cos + pose[..., 1] * sin, pose[..., 1] * cos - pose[..., 0] * sin], -1)
+    return rotate, offset
 
 
 def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
