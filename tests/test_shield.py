@@ -157,7 +157,7 @@ def test_the_shield_reads_pybullet_frames_and_motion_too():
 
 
 @pytest.mark.parametrize("bad", [{"memory": True}, {"memory": 0}, {"horizon": 6}, {"margin": -0.1},
-                                 {"extend": 3.0}, {"column_stride": 1.5}, {"horizn": 3}, [3]])
+                                 {"extend": 3.0}, {"column_stride": 1.5}, {"horizn": 3}, {"onward": 1}, [3]])
 def test_a_bad_shield_config_is_refused_by_name(bad):
     with pytest.raises(ValueError, match="shield|Shield"):
         ShieldConfig.from_dict(bad)

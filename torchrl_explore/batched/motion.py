@@ -53,6 +53,17 @@ def step_poses(pose: torch.Tensor, previous: torch.Tensor, action: torch.Tensor,
     return torch.stack([x, y, yaw], -1)
 
 
+def into_frame(points: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """Points (N, ..., 2) of each robot's old frame in its frame after a displacement (N, 3: ahead,
+    left, turn, as :data:`COMMAND_RESPONSE` gives them): what a robot's dead reckoning does to
+    what it remembers."""
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    dx, dy, turn = (step[:, i].reshape(shape) for i in range(3))
+    x, y = points[..., 0] - dx, points[..., 1] - dy
+    cos, sin = torch.cos(turn), torch.sin(turn)
+    return torch.stack([cos * x + sin * y, cos * y - sin * x], -1)
+
+
 def rectangle_distance(point: torch.Tensor, center: torch.Tensor, half: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
     """Signed distance (N, S) from points (N, M..., 2) to rectangles (N, S, 2): negative inside.
 

@@ -12,7 +12,9 @@ counts per sequence the steps before a remembered point would be in view nearer 
 ``min_depth`` (plus ``margin``) or touch the base. The commands with a sequence that stays clear
 all the way are allowed, and of those the one with the highest Q-value goes out; where none has
 one, the command whose sequence stays clear longest, then keeps furthest from what is in the way.
-Where the network's own command is allowed (nearly always) nothing changes.
+Where the network's own command is allowed (nearly always) nothing changes. With ``onward`` (the
+default) a robot that finds itself driving back along its own track turns round again, where the
+shield allows it (:mod:`~torchrl_explore.control.onward`).
 
 It sees nothing the robot does not: the depth frames and its own commands, no map, no route, no
 pose. What it cannot see it takes as free (it never stops the robot, which the env ends as
@@ -27,13 +29,14 @@ from dataclasses import asdict, dataclass, fields
 
 import torch
 
-from ..batched.motion import COMMAND_RESPONSE, step_poses
+from ..batched.motion import COMMAND_RESPONSE, into_frame, step_poses
 from ..batched.render import column_lateral, row_background
 from ..checks import is_number, is_whole
 from ..commands import REST
 from ..perception.depth_noise import kinect_noise_sigma
 from ..perception.model import has_reading
 from ..sim.config import CameraConfig, RobotConfig, SimConfig
+from .onward import OnwardRule
 
 #: A surface at the view's edge is followed through the edge column and the one this many kept
 #: columns further in; if they are more than ``EDGE_JUMP`` metres apart it is not one surface.
@@ -77,6 +80,10 @@ class ShieldConfig:
     extend: float = 0.5
     """Metres a surface seen at either edge of the view is taken to go on beyond it: the wall a
     robot closes on at a slant is nearest just outside the view, where no frame has seen it yet."""
+    onward: bool = True
+    """Turn round again where the robot finds itself driving back along its own track, then not
+    again for a while (:mod:`~torchrl_explore.control.onward`): in wide corridors the network
+    sometimes turns round where it should turn a corner, and then explores nothing."""
 
     def __post_init__(self):
         for name, least in (("memory", 1), ("horizon", 1), ("hold", 0), ("column_stride", 1)):
@@ -86,6 +93,8 @@ class ShieldConfig:
         if self.horizon > 5 or self.hold > 20:
             raise ValueError(f"ShieldConfig.horizon must be at most 5 (3 ** horizon sequences) and hold at most 20, "
                              f"got {self.horizon} and {self.hold}")
+        if not isinstance(self.onward, bool):
+            raise ValueError(f"ShieldConfig.onward must be true or false, got {self.onward!r}")
         for name, top in (("margin", 1), ("contact_margin", 1), ("extend", 2)):
             value = getattr(self, name)
             if not is_number(value) or not 0 <= value < top:
@@ -143,6 +152,7 @@ class DepthShield:
         #: per command before: every look-ahead pose's view of a point p as p @ rotate - offset
         self._rotate, self._offset = _pose_views(plans)
         self._points = None  # (N, memory, columns, 2) floor points in each robot's frame
+        self._onward = None  # the robots' tracks (OnwardRule), where the config turns them round
         #: how far past the view's edges (m) a surface seen there is taken to go on
         self._edge_reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
         self.overrides = 0
@@ -158,6 +168,8 @@ class DepthShield:
         else:
             self._valid[mask] = False
             self._previous[mask] = REST
+            if self._onward is not None:
+                self._onward.reset(mask)
 
     def __call__(self, depth: torch.Tensor, action_value: torch.Tensor, last_action: torch.Tensor,
                  elapsed: float | None = None) -> torch.Tensor:
@@ -181,6 +193,8 @@ class DepthShield:
         # does, the one that stays clear longest, then keeps furthest from what is in the way
         allowed = torch.where(clear.any(1, keepdim=True), clear, best == best.amax(1, keepdim=True))
         chosen = torch.where(allowed, action_value, torch.full_like(action_value, -math.inf)).argmax(-1)
+        if self._onward is not None:  # a robot driving back along its track turns round again
+            chosen = self._onward(chosen, allowed)
         self.decisions += int(chosen.numel())
         self.overrides += int((chosen != action_value.argmax(-1)).sum())
         return chosen
@@ -196,6 +210,7 @@ class DepthShield:
             self._points = torch.zeros(n, self.config.memory, columns, 2, device=device)
             self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
+            self._onward = OnwardRule(n, device) if self.config.onward else None
             self._response = torch.tensor(COMMAND_RESPONSE, device=device)
             self._rotate, self._offset, self._steps_of = (
                 t.to(device) for t in (self._rotate, self._offset, self._steps_of))
@@ -207,7 +222,9 @@ class DepthShield:
         step = torch.where(moved[:, None], self._response[self._previous, last_action.clamp(max=2)], 0.0)
         if elapsed is not None:  # part of a step (or more): the same motion, for that long
             step = step * (max(float(elapsed), 0.0) / self.period)
-        self._points = _into_frame(self._points, step)
+        self._points = into_frame(self._points, step)
+        if self._onward is not None:
+            self._onward.move(step)
         self._previous = torch.where(moved, last_action, self._previous)
         # the oldest frame makes room for this one
         self._points = self._points.roll(1, 1)
@@ -313,15 +330,6 @@ def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach:
     direction = along / length.clamp(min=1e-4)
     reach = reach.to(edge.device)
     return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
-
-
-def _into_frame(points: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """Points (N, ..., 2) of each robot's old frame in its frame after a displacement (N, 3)."""
-    shape = (-1,) + (1,) * (points.dim() - 2)
-    dx, dy, turn = (step[:, i].reshape(shape) for i in range(3))
-    x, y = points[..., 0] - dx, points[..., 1] - dy
-    cos, sin = torch.cos(turn), torch.sin(turn)
-    return torch.stack([cos * x + sin * y, cos * y - sin * x], -1)
 
 
 __all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
