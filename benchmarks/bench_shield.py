@@ -1,6 +1,6 @@
 """Cost of the depth-memory safety shield per step, beside the policy it guards. JSON.
 
-    python benchmarks/bench_shield.py [--robots 1 16 64] [--steps 100] [--horizon 3] [--hold 5]
+    python benchmarks/bench_shield.py [--robots 1 16 64] [--steps 100] [--horizon 3] [--hold 5] [--no-onward]
 
 For each number of robots: ``DepthShield`` (remember the frames, look ahead, choose) on frames of
 complex_world from the batched backend, one torch thread, its memory full (16 frames driven
@@ -60,9 +60,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--horizon", type=int, default=ShieldConfig.horizon)
     parser.add_argument("--hold", type=int, default=ShieldConfig.hold)
+    parser.add_argument("--no-onward", action="store_true", help="without the onward rule (its cost: the difference)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    config = ShieldConfig(horizon=args.horizon, hold=args.hold)
+    config = ShieldConfig(horizon=args.horizon, hold=args.hold, onward=not args.no_onward)
     perception, actor, _ = load_policy(policy_path("explorer"))
     policy = GreedyPolicy(perception, actor)
     with torch.no_grad():
