@@ -17,11 +17,11 @@ from torchrl_explore.control.shield import DepthShield, ShieldConfig
 EVERY = torch.ones(1, 3, dtype=torch.bool)  # the shield allows every command
 
 
-def _drive(commands, rule=None, allowed=EVERY, split=1):
+def _drive(commands, allowed=EVERY, split=1):
     """The commands the rule sends out (one robot) when its network says ``commands`` and what it
     sends is what the robot drives (each step's displacement from the motion table); with
     ``split`` frames a step, each moving the robot that share of a step, the first frame's."""
-    rule = rule or OnwardRule(1, torch.device("cpu"))
+    rule = OnwardRule(1, torch.device("cpu"))
     sent, previous = [], REST
     for wanted in commands:
         for frame in range(split):
@@ -92,14 +92,13 @@ def test_the_track_is_kept_by_distance_so_faster_frames_turn_round_the_same():
 def test_a_reset_robot_forgets_its_track():
     """Two robots drive to the point of a U-turn; the one reset then drives back unturned."""
     rule = OnwardRule(2, torch.device("cpu"))
-    previous = REST
+    previous = [REST, REST]
     for i, wanted in enumerate([FORWARD] * 20 + [LEFT] * 11 + [FORWARD] * 30):
         if i == 31:
             rule.reset(torch.tensor([True, False]))
-        out = rule(torch.tensor([wanted, wanted]), EVERY.expand(2, 3))
-        step = torch.tensor([COMMAND_RESPONSE[previous][int(o)] for o in out]) if i else torch.zeros(2, 3)
-        rule.move(step)
-        previous = int(out[1]) if i else REST
+        out = [int(o) for o in rule(torch.tensor([wanted, wanted]), EVERY.expand(2, 3))]
+        rule.move(torch.tensor([COMMAND_RESPONSE[p][o] for p, o in zip(previous, out)]))
+        previous = out
     assert rule.turns == 1
 
 

@@ -24,6 +24,7 @@ import torch
 
 from ..batched.motion import into_frame
 from ..commands import LEFT, RIGHT
+from ..worlds import wrap_angle
 
 #: Metres of driving between two points of the track (about one step of the simulator).
 SPACING = 0.12
@@ -91,29 +92,25 @@ class OnwardRule:
     def __call__(self, chosen: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
         """The commands (N,) to run: ``chosen`` (the shield's), or the turn of a robot turning
         round where ``allowed`` (N, 3) lets it."""
-        back = _wrap(self._heading).abs() > math.radians(BACK)
-        near = self._track.square().sum(-1) < RADIUS ** 2
-        old = torch.zeros_like(self._kept)
-        old[:, MIN_AGE:] = True
-        hit = self._kept & old & near & back
+        # the points old enough to count, where the robot is back, heading the other way
+        old = slice(MIN_AGE, None)
+        back = wrap_angle(self._heading[:, old]).abs() > math.radians(BACK)
+        near = self._track[:, old].square().sum(-1) < RADIUS ** 2
+        hit = self._kept[:, old] & near & back
         begin = (self._turning == 0) & hit.any(1) & (self._quiet == 0)
         # the way it was turning: its heading now from the point MIN_AGE back (unwrapped)
         way = torch.where(self._heading[:, MIN_AGE] <= 0, 1.0, -1.0)
         self._turning = torch.where(begin, way, self._turning)
-        self._onward = torch.where(begin, self._heading.gather(1, hit.float().argmax(1, keepdim=True))[:, 0],
-                                   self._onward)
+        first_hit = self._heading[:, old].gather(1, hit.float().argmax(1, keepdim=True))[:, 0]
+        self._onward = torch.where(begin, first_hit, self._onward)
         self._turned_for = torch.where(begin, 0.0, self._turned_for)
         self._quiet = torch.where(begin, QUIET, self._quiet)
         self.turns += int(begin.sum())
-        done = (_wrap(self._onward).abs() < math.radians(RELEASE)) | (self._turned_for > LONGEST)
+        done = (wrap_angle(self._onward).abs() < math.radians(RELEASE)) | (self._turned_for > LONGEST)
         self._turning = torch.where(done, 0.0, self._turning)
         turn = torch.where(self._turning > 0, LEFT, RIGHT)
         use = (self._turning != 0) & allowed.gather(1, turn[:, None])[:, 0]
         return torch.where(use, turn, chosen)
-
-
-def _wrap(angle: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 __all__ = ["BACK", "LONGEST", "MIN_AGE", "OnwardRule", "QUIET", "RADIUS", "RELEASE", "SPACING", "TRAIL"]
