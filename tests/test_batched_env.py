@@ -93,6 +93,33 @@ def test_start_modes():
     assert route[:, 0].max() - route[:, 0].min() > 5.0  # all along the loop
 
 
+def _starts(backend: str, n: int, **config) -> list[tuple[float, float, float]]:
+    """``n`` route starts of the straight corridor (an open route: its last metre faces the end wall)."""
+    if backend == "batched":
+        return BatchedCorridorEnv("straight_corridor", num_envs=n, seed=0, start="route", **config).reset()[
+            "info", "pose"].tolist()
+    env = CorridorEnv("straight_corridor", start="route", **config)
+    try:
+        return [tuple(env.reset(seed=s)[1]["pose"]) for s in range(n)]
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("backend", ["pybullet", "batched"])
+def test_random_starts_facing_a_wall_are_drawn_again(backend):
+    """Every route start keeps 0.45 m from the walls along 0.6 m of its heading: no episode begins
+    facing the end wall nearer than the robot can turn away from it. With ``start_ahead=0`` (only
+    the start point counts) some do, so the rule is what keeps them off."""
+    world = load_world("straight_corridor")
+
+    def facing(starts):
+        return sum(min(world_clearance(world, (x + d * math.cos(yaw), y + d * math.sin(yaw)))
+                       for d in np.linspace(0, 0.6, 7)) < 0.45 - 1e-4 for x, y, yaw in starts)
+
+    assert facing(_starts(backend, 96)) == 0
+    assert facing(_starts(backend, 96, start_ahead=0.0)) >= 3
+
+
 def test_seeded_and_deterministic():
     def run(seed):
         env = BatchedCorridorEnv(["complex_world", "random"], num_envs=4, start="route", random_pool=6, seed=seed)

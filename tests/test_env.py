@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import torchrl_explore  # noqa: F401  (registers the ids)
 from conftest import box_room
 from torchrl_explore.envs import BUILTIN_IDS, FORWARD, LEFT, RIGHT, CorridorEnv, make_gym_env
-from torchrl_explore.envs.corridor_env import clearance_reading
+from torchrl_explore.envs.corridor_env import EnvConfig, clearance_reading
 from torchrl_explore.teleop import Expert
 from torchrl_explore.worlds import Route, load_world
 
@@ -200,6 +200,9 @@ def test_reset_pose_option_and_bad_arguments():
         CorridorEnv("circular_corridor", colour="red")
     with pytest.raises(ValueError, match="start must be one of"):
         CorridorEnv("circular_corridor", start="anywhere")
+    for bad in ({"start_ahead": -0.1}, {"start_clearance": math.nan}):
+        with pytest.raises(ValueError, match="start_clearance and start_ahead are metres"):
+            EnvConfig(**bad)
 
 
 def test_rgb_array_render_and_human_without_display(monkeypatch):

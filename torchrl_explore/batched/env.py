@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase
 
 from ..checks import is_whole
 from ..commands import LEFT, REST, RIGHT
-from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line
+from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line, start_probes
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..teleop.expert import ExpertConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
@@ -381,7 +381,7 @@ class BatchedCorridorEnv(EnvBase):
         return torch.where(choice >= 0, choice, pool)
 
     def _draw_starts(self, world: torch.Tensor) -> torch.Tensor:
-        """Start poses (M, 3) by the config's start mode, away from walls and obstacles."""
+        """Start poses (M, 3) by the config's start mode, away from walls and obstacles and not facing one."""
         c, p = self.config, self.packed
         m = world.numel()
         base_index = (self._rand(m) * p.start_count[world]).long().clamp(max=p.start_poses.shape[1] - 1)
@@ -389,6 +389,7 @@ class BatchedCorridorEnv(EnvBase):
         if c.start == "fixed":
             return base
         out, pending = base.clone(), torch.ones(m, dtype=torch.bool, device=self.device)
+        probe_at = torch.as_tensor(start_probes(c.start_ahead), dtype=base.dtype, device=self.device)
         k = _DRAWS_PER_ROUND
         for _ in range(-(-1000 // k)):
             idx = torch.nonzero(pending)[:, 0]
@@ -401,7 +402,10 @@ class BatchedCorridorEnv(EnvBase):
             noise = (self._rand(idx.numel(), k, 3) * 2 - 1) * torch.tensor(
                 [c.jitter_xy, c.jitter_xy, c.jitter_yaw], device=self.device)
             cand = cand + noise
-            ok = motion.clearance(p, w, cand[..., :2]) >= c.start_clearance
+            heading = torch.stack([torch.cos(cand[..., 2]), torch.sin(cand[..., 2])], -1)  # (n, k, 2)
+            probes = cand[..., None, :2] + probe_at[:, None] * heading[..., None, :]  # (n, k, S, 2)
+            ok = (motion.clearance(p, w, probes.flatten(1, 2)).view(probes.shape[:3]).amin(-1)
+                  >= c.start_clearance)
             first = torch.where(ok, torch.arange(k, device=self.device), k).amin(-1)
             found = first < k
             out[idx[found]] = cand[found, first[found]]
@@ -409,7 +413,8 @@ class BatchedCorridorEnv(EnvBase):
             if not bool(pending.any()):
                 return out
         names = sorted({self.world_names[i] for i in world[pending].tolist()})
-        raise RuntimeError(f"{', '.join(names)}: no random start with {c.start_clearance} m clearance in 1000 draws")
+        raise RuntimeError(f"{', '.join(names)}: no random start with {c.start_clearance} m clearance "
+                           f"(and {c.start_ahead} m ahead) in 1000 draws")
 
     def _rand(self, *shape) -> torch.Tensor:
         return torch.rand(shape, generator=self._rng, device=self.device)

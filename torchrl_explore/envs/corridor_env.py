@@ -78,6 +78,11 @@ class EnvConfig:
     """Half-width of the uniform heading noise of "jitter" / "route" starts, radians."""
     start_clearance: float = 0.45
     """Random starts closer than this to a wall or obstacle are drawn again, metres."""
+    start_ahead: float = 0.6
+    """Random starts also keep ``start_clearance`` along their heading for this many metres, or
+    are drawn again: every command drives on (0.125 m a step, turning at most 17 degrees), so a
+    robot put down facing a wall nearer than about a metre meets it within ``min_depth`` whatever
+    it does, and its episode tests no policy. 0: only the start point counts."""
     end_at_route_end: bool = False
     """On an open route (a world whose route is not a loop), end the episode once the robot
     stands past :data:`REACHED_END` of the route's length (its arc-length position ``route_s``, so
@@ -115,6 +120,9 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.reward must be one of {REWARDS}, got {self.reward!r}")
         if self.start not in START_MODES:
             raise ValueError(f"EnvConfig.start must be one of {START_MODES}, got {self.start!r}")
+        if not self.start_clearance >= 0 or not self.start_ahead >= 0:
+            raise ValueError(f"EnvConfig.start_clearance and start_ahead are metres, >= 0; got "
+                             f"{self.start_clearance!r} and {self.start_ahead!r}")
         if self.max_episode_steps < 1 or self.stuck_steps < 1:
             raise ValueError("EnvConfig.max_episode_steps and stuck_steps must be >= 1")
         for name in ("open_routes", "corner_obstacles", "tight_bends", "obstacle_runs"):
@@ -139,6 +147,17 @@ class EnvConfig:
 REACHED_END = 0.9
 """An open (non-loop) route counts as driven to its end from this fraction of its length on: the
 robot must stop 0.6 m short of the end wall, so the last metres are out of reach by design."""
+
+
+START_AHEAD_SPACING = 0.1
+"""Metres between the points along a random start's heading that keep ``start_clearance``."""
+
+
+def start_probes(ahead: float) -> np.ndarray:
+    """Distances (m) along a random start's heading that must keep ``start_clearance``
+    (``EnvConfig.start_ahead``): the start itself, then every :data:`START_AHEAD_SPACING` or
+    less up to ``ahead``."""
+    return np.linspace(0.0, ahead, math.ceil(ahead / START_AHEAD_SPACING) + 1)
 
 
 def route_end_line(length: float, margin: float | None) -> float:
@@ -204,7 +223,8 @@ class CorridorEnv(gym.Env):
     ``start="fixed"``: one of the world's ``start_poses`` (drawn with the env's RNG when there
     are several); ``"jitter"``: that pose plus uniform noise (±0.15 m, ±0.25 rad); ``"route"``:
     a uniformly random point of the route, heading along it, plus the same noise. Random starts
-    nearer than 0.45 m to a wall or obstacle are drawn again.
+    nearer than 0.45 m to a wall or obstacle, or facing one (nearer than that to any point 0.6 m
+    ahead), are drawn again.
 
     ## Episode End
     Termination (reward -50): the minimum depth reading is below 0.6 m, pixels without a reading
@@ -480,9 +500,11 @@ class CorridorEnv(gym.Env):
                 x, y, yaw = base
             x, y = x + rng.uniform(-c.jitter_xy, c.jitter_xy), y + rng.uniform(-c.jitter_xy, c.jitter_xy)
             yaw = yaw + rng.uniform(-c.jitter_yaw, c.jitter_yaw)
-            if clearance(world, (x, y)) >= c.start_clearance:
+            if all(clearance(world, (x + d * math.cos(yaw), y + d * math.sin(yaw))) >= c.start_clearance
+                   for d in start_probes(c.start_ahead)):
                 return float(x), float(y), float(yaw)
-        raise RuntimeError(f"{world.source}: no random start with {c.start_clearance} m clearance in 1000 draws")
+        raise RuntimeError(f"{world.source}: no random start with {c.start_clearance} m clearance "
+                           f"(and {c.start_ahead} m ahead) in 1000 draws")
 
     def _info(self, pose, depth: np.ndarray, cause: str | None) -> dict:
         ep = self._episode
