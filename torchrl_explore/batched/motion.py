@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import torch
 
+from ..worlds import wrap_angle
 from .pack import KIND_WALL, PackedWorlds
 
 
@@ -49,7 +50,7 @@ def step_poses(pose: torch.Tensor, previous: torch.Tensor, action: torch.Tensor,
     c, s = torch.cos(pose[..., 2]), torch.sin(pose[..., 2])
     x = pose[..., 0] + c * d[..., 0] - s * d[..., 1]
     y = pose[..., 1] + s * d[..., 0] + c * d[..., 1]
-    yaw = torch.remainder(pose[..., 2] + d[..., 2] + torch.pi, 2 * torch.pi) - torch.pi
+    yaw = wrap_angle(pose[..., 2] + d[..., 2])
     return torch.stack([x, y, yaw], -1)
 
 

@@ -10,7 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..checks import is_number, is_whole
+from ..checks import is_number, is_whole, refuse_unknown_options
 from ..envs import EnvConfig
 from ..perception.model import PerceptionConfig
 from ..teleop.expert import ExpertConfig
@@ -171,10 +171,7 @@ class DQNConfig:
 
     def replace(self, **overrides: Any) -> "DQNConfig":
         """A copy with ``overrides``; an unknown field is an error naming it."""
-        known = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(overrides) - known)
-        if unknown:
-            raise ValueError(f"unknown DQN option(s) {unknown}; known: {sorted(known)}")
+        refuse_unknown_options(overrides, DQNConfig, "DQN")
         return dataclasses.replace(self, **overrides)
 
     def to_dict(self) -> dict:
@@ -186,11 +183,8 @@ def _check_env_options(options) -> None:
     a value the env refuses, naming it (before a run folder is written)."""
     if not isinstance(options, dict):
         raise ValueError(f"DQNConfig.env must be a dict of env options, got {options!r}")
-    known = {f.name for f in dataclasses.fields(EnvConfig)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise ValueError(f"DQNConfig.env: unknown env option(s) {unknown}; known: {sorted(known)}")
     try:
+        refuse_unknown_options(options, EnvConfig, "env")
         EnvConfig(**options)
     except (TypeError, ValueError) as e:
         raise ValueError(f"DQNConfig.env: {e}") from e

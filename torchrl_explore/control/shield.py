@@ -25,13 +25,13 @@ pose. What it cannot see it takes as free (it never stops the robot, which the e
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import torch
 
 from ..batched.motion import COMMAND_RESPONSE, into_frame, step_poses
 from ..batched.render import column_lateral, row_background
-from ..checks import is_number, is_whole
+from ..checks import is_number, is_whole, refuse_unknown_options
 from ..commands import REST
 from ..perception.depth_noise import kinect_noise_sigma
 from ..perception.model import has_reading
@@ -108,10 +108,7 @@ class ShieldConfig:
         """A config from its :meth:`to_dict`; an unknown key is refused, by name."""
         if not isinstance(d, dict):
             raise ValueError(f"a shield config must be a JSON object, got {d!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown shield option(s) {unknown}; known: {sorted(known)}")
+        refuse_unknown_options(d, cls, "shield")
         return cls(**d)
 
 

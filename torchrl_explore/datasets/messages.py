@@ -16,8 +16,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from ..commands import COMMANDS
+from ..perception.model import has_reading
 from .errors import DatasetError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -150,7 +152,7 @@ def depth_from_image(msg, where: str) -> np.ndarray:
         depth[mm == 0] = np.nan
     else:
         depth = rows.copy().view(f"{order}f4").astype(np.float32)
-        depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+        depth[~has_reading(torch.from_numpy(depth)).numpy()] = np.nan
     return depth
 
 
