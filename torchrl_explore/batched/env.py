@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase
 
 from ..checks import is_whole
 from ..commands import LEFT, REST, RIGHT
-from ..envs.corridor_env import EnvConfig, clearance_rows, route_end_line, start_probes
+from ..envs.corridor_env import START_DRAWS, EnvConfig, clearance_rows, no_start_error, route_end_line, start_probes
 from ..sim import CameraConfig, RobotConfig, SimConfig
 from ..teleop.expert import ExpertConfig
 from ..worlds import RANDOM_WORLDS, World, world_specs
@@ -26,7 +26,7 @@ from .render import DepthRaycaster
 #: pybullet env's ``info["cause"]`` strings.
 CAUSES = ("", "min_depth", "wall_contact", "obstacle_contact", "stuck", "no_progress", "time_limit", "reached_end")
 RUNNING, MIN_DEPTH, WALL_CONTACT, OBSTACLE_CONTACT, STUCK, NO_PROGRESS, TIME_LIMIT, ROUTE_END = range(len(CAUSES))
-#: Random starts are drawn this many at a time per robot, up to 1000 draws (as the pybullet env).
+#: Random starts are drawn this many at a time per robot, up to ``START_DRAWS`` (as the pybullet env).
 _DRAWS_PER_ROUND = 16
 
 
@@ -391,7 +391,7 @@ class BatchedCorridorEnv(EnvBase):
         out, pending = base.clone(), torch.ones(m, dtype=torch.bool, device=self.device)
         probe_at = torch.as_tensor(start_probes(c.start_ahead), dtype=base.dtype, device=self.device)
         k = _DRAWS_PER_ROUND
-        for _ in range(-(-1000 // k)):
+        for _ in range(-(-START_DRAWS // k)):
             idx = torch.nonzero(pending)[:, 0]
             w = world[idx]
             if c.start == "route":
@@ -413,8 +413,7 @@ class BatchedCorridorEnv(EnvBase):
             if not bool(pending.any()):
                 return out
         names = sorted({self.world_names[i] for i in world[pending].tolist()})
-        raise RuntimeError(f"{', '.join(names)}: no random start with {c.start_clearance} m clearance "
-                           f"(and {c.start_ahead} m ahead) in 1000 draws")
+        raise no_start_error(", ".join(names), c)
 
     def _rand(self, *shape) -> torch.Tensor:
         return torch.rand(shape, generator=self._rng, device=self.device)

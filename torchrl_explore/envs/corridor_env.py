@@ -153,6 +153,16 @@ START_AHEAD_SPACING = 0.1
 """Metres between the points along a random start's heading that keep ``start_clearance``."""
 
 
+START_DRAWS = 1000
+"""Random starts drawn before a world counts as having no room for one (:func:`no_start_error`)."""
+
+
+def no_start_error(where: str, config: EnvConfig) -> RuntimeError:
+    """The error of a world (``where``) where :data:`START_DRAWS` random starts all broke the start rule."""
+    return RuntimeError(f"{where}: no random start with {config.start_clearance} m clearance "
+                        f"(and {config.start_ahead} m ahead) in {START_DRAWS} draws")
+
+
 def start_probes(ahead: float) -> np.ndarray:
     """Distances (m) along a random start's heading that must keep ``start_clearance``
     (``EnvConfig.start_ahead``): the start itself, then every :data:`START_AHEAD_SPACING` or
@@ -493,7 +503,7 @@ class CorridorEnv(gym.Env):
         base = world.start_poses[int(rng.integers(len(world.start_poses)))]
         if c.start == "fixed":
             return base
-        for _ in range(1000):
+        for _ in range(START_DRAWS):
             if c.start == "route":
                 x, y, yaw = self.route.point_at(float(rng.uniform(0, self.route.length)))
             else:
@@ -503,8 +513,7 @@ class CorridorEnv(gym.Env):
             if all(clearance(world, (x + d * math.cos(yaw), y + d * math.sin(yaw))) >= c.start_clearance
                    for d in start_probes(c.start_ahead)):
                 return float(x), float(y), float(yaw)
-        raise RuntimeError(f"{world.source}: no random start with {c.start_clearance} m clearance "
-                           f"(and {c.start_ahead} m ahead) in 1000 draws")
+        raise no_start_error(world.source, c)
 
     def _info(self, pose, depth: np.ndarray, cause: str | None) -> dict:
         ep = self._episode
