@@ -12,7 +12,7 @@ import torch
 
 from torchrl_explore.batched import motion
 from torchrl_explore.batched.env import BatchedCorridorEnv
-from torchrl_explore.commands import FORWARD, REST
+from torchrl_explore.commands import FORWARD, REST, RIGHT
 from torchrl_explore.control.shield import DepthShield, ShieldConfig
 
 #: A network that always prefers forward, then right: it crashes at the first bend unshielded.
@@ -29,12 +29,14 @@ def _world_points(shield: DepthShield, pose: torch.Tensor):
     return torch.stack([x, y], -1), valid
 
 
-@pytest.mark.parametrize("extend, within, share, noisy", [(0.0, 0.02, 0.99, False), (0.5, 0.02, 0.9, False),
-                                                        (0.0, 0.10, 0.99, True)])
-def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, within, share, noisy):
+@pytest.mark.parametrize("extend, shadow, within, share, noisy", [
+    (0.0, 0.0, 0.02, 0.99, False), (0.5, 0.0, 0.02, 0.9, False), (0.5, 0.3, 0.02, 0.8, False),
+    (0.0, 0.0, 0.10, 0.99, True)])
+def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, shadow, within, share, noisy):
     """Dead reckoning and camera geometry together: 16 steps on, every remembered point (the
-    frames' nearest obstacle per column, moved by the commands since; surfaces followed past the
-    view's edges: a guess, wrong past a wall's end) is within 2 cm of a wall or obstacle of
+    frames' nearest obstacle per column, moved by the commands since, and filled in between
+    neighbouring columns; surfaces followed past the view's edges and the shadows behind near
+    readings: guesses, wrong past a wall's end and in open floor) is within 2 cm of a wall or obstacle of
     complex_world (robots driven by random Q-values through the shield, so that most stay in
     their episode). Fails with a mirrored column, a missing camera offset or a wrong turn
     direction in the memory's update. Through the Kinect noise model, within 10 cm (the noise
@@ -44,7 +46,7 @@ def test_remembered_points_lie_on_the_walls_and_obstacles_after_driving(extend, 
 
     torch.manual_seed(0)
     env = BatchedCorridorEnv("complex_world", num_envs=6, seed=1, start="route", max_episode_steps=100)
-    shield = DepthShield(ShieldConfig(extend=extend))
+    shield = DepthShield(ShieldConfig(extend=extend, shadow=shadow))
     noise = torch.Generator().manual_seed(3)
     see = (lambda depth: KinectNoise().corrupt(depth, noise)) if noisy else (lambda depth: depth)
     td, last = env.reset(), torch.full((6,), REST)
@@ -112,6 +114,75 @@ def test_where_the_view_is_clear_the_network_s_command_goes_out():
     assert shield.overrides == 0 and shield.decisions == 30
 
 
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The 2-D cross product of vectors (..., 2): 0 where they are parallel."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+@pytest.mark.parametrize("jump, filled, shadowed", [(0.28, 5, 0), (0.42, 8, 0), (0.6, 0, 6), (math.inf, 0, 6)])
+def test_neighbouring_readings_are_one_surface_and_a_near_one_casts_a_shadow(jump, filled, shadowed):
+    """The view's left half reads a wall at 1 m, its right half one ``jump`` further (inf: no
+    wall, only floor). ``fill``: between the two middle columns' points, where they are under
+    0.5 m apart (the near wall's edge and its shadow: no way through that narrow), a point every
+    5 cm on the line between them. ``shadow``: where they are further apart, or the far column
+    sees nothing, a point every 5 cm behind the near one along its ray, 0.3 m on; none behind the
+    far one. With ``fill`` off and ``shadow`` 0, neither."""
+    from torchrl_explore.batched.render import row_background
+    from torchrl_explore.control.shield import EXTEND_SPACING
+    from torchrl_explore.sim.config import CameraConfig
+
+    frame = torch.full((1, 120, 160), 1.0)
+    frame[..., 80:] = 1.0 + jump if math.isfinite(jump) else row_background(CameraConfig())[:, None]
+    for config, want in ((ShieldConfig(extend=0.0), (filled, shadowed)),
+                         (ShieldConfig(extend=0.0, fill=False, shadow=0.0), (0, 0))):
+        shield = DepthShield(config)
+        shield(frame, torch.zeros(1, 3), torch.full((1,), REST))
+        points, valid = shield._points[0, 0], shield._valid[0, 0]
+        columns = 160 // shield.config.column_stride
+        near, far = points[columns // 2 - 1], points[columns // 2]
+        extra = points[columns:][valid[columns:]]
+        eye = torch.tensor([CameraConfig().mount_forward, 0.0])
+        towards_far = torch.allclose(_cross(extra - near, far - near), torch.zeros(len(extra)), atol=1e-5)
+        on_ray = torch.allclose(_cross(extra - near, near - eye), torch.zeros(len(extra)), atol=1e-5)
+        ahead = torch.linalg.vector_norm(extra - near, dim=1)
+        if want == (0, 0):
+            assert len(extra) == 0
+        elif want[0]:  # all on the segment towards the far point, 5 cm apart
+            assert len(extra) == want[0] and towards_far
+            assert torch.allclose(ahead, torch.arange(1, want[0] + 1) * EXTEND_SPACING, atol=1e-5)
+        else:  # all behind the near point along its ray, 5 cm apart
+            assert len(extra) == want[1] and on_ray
+            assert torch.allclose(ahead, torch.arange(1, want[1] + 1) * EXTEND_SPACING, atol=1e-5)
+            assert bool((torch.linalg.vector_norm(extra - eye, dim=1) > torch.linalg.vector_norm(near - eye)).all())
+
+
+#: Seed 2's commands in the cross on pybullet (episode 3, steps 410-430) from the pose at step 410:
+#: up the east arm, left into the top leg, then towards the corner where the north arm opens.
+CROSS_POSE, CROSS_COMMANDS = (6.54, 2.852, 1.164), (1, 1, 0, 0, 2, 0, 1, 0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 0, 2, 0, 2)
+
+
+def test_the_wall_behind_a_corner_s_end_is_taken_to_be_there():
+    """Those commands bring the robot (batched backend) beside the corner it saw end, the wall
+    round it never in view; a right turn there meets that wall within 0.6 m, forward does not.
+    Without ``shadow`` the shield lets a right-first network turn; with it, it goes forward."""
+    from tensordict import TensorDict
+
+    chosen = {}
+    for shadow in (0.0, 0.3):
+        env = BatchedCorridorEnv("data/worlds/cross_ring.json", num_envs=2, seed=0, max_episode_steps=100)
+        td = env.reset(TensorDict({"start_pose": torch.tensor([CROSS_POSE] * 2)}, batch_size=[2]))
+        shield, last = DepthShield(ShieldConfig(shadow=shadow)), torch.full((2,), REST)
+        for command in CROSS_COMMANDS:
+            shield(td["depth"], torch.zeros(2, 3), last)
+            td["action"] = last = torch.full((2,), command)
+            td = env.step(td)["next"]
+            assert not td["done"].any()
+        chosen[shadow] = int(shield(td["depth"], torch.tensor([[0.0, 0.5, 1.0]] * 2), last)[0])
+        td["action"] = torch.tensor([RIGHT, FORWARD])
+        assert env.step(td)["next", "done"][:, 0].tolist() == [True, False]
+    assert chosen == {0.0: RIGHT, 0.3: FORWARD}
+
+
 def test_a_wall_ahead_is_not_driven_into_and_a_reset_robot_forgets_it():
     """A wall 0.7 m ahead across the whole view: forward would be inside 0.6 m next step, so a
     network that says forward is turned; a robot reset after seeing it, shown an empty view,
@@ -157,7 +228,8 @@ def test_the_shield_reads_pybullet_frames_and_motion_too():
 
 
 @pytest.mark.parametrize("bad", [{"memory": True}, {"memory": 0}, {"horizon": 6}, {"margin": -0.1},
-                                 {"extend": 3.0}, {"column_stride": 1.5}, {"horizn": 3}, {"onward": 1}, [3]])
+                                 {"extend": 3.0}, {"column_stride": 1.5}, {"horizn": 3}, {"onward": 1},
+                                 {"fill": "yes"}, {"shadow": 1.5}, {"shadow": -0.1}, [3]])
 def test_a_bad_shield_config_is_refused_by_name(bad):
     with pytest.raises(ValueError, match="shield|Shield"):
         ShieldConfig.from_dict(bad)

@@ -6,7 +6,10 @@ front of it, turns back into it. A robot knows more than its last frame: the fra
 how it moved since. The shield keeps, for every robot, the nearest obstacle reading of each image
 column of its last ``memory`` frames as points on the floor, moved into the robot's frame as it
 drives (dead reckoning with the pybullet robot's measured response to each command,
-:data:`~torchrl_explore.batched.motion.COMMAND_RESPONSE`). Before a command goes out it looks
+:data:`~torchrl_explore.batched.motion.COMMAND_RESPONSE`). Neighbouring columns' points that lie
+near each other are joined into one surface (``fill``), and a point whose neighbour is far
+beyond it, or sees nothing, casts a short shadow behind it (``shadow``): a wall's end seen
+against the far side of a corner hides where the wall goes next. Before a command goes out it looks
 ahead along every sequence of ``horizon`` commands, each then held for ``hold`` steps more, and
 counts per sequence the steps before a remembered point would be in view nearer than the env's
 ``min_depth`` (plus ``margin``) or touch the base. The commands with a sequence that stays clear
@@ -17,9 +20,9 @@ default) a robot that finds itself driving back along its own track turns round 
 shield allows it (:mod:`~torchrl_explore.control.onward`).
 
 It sees nothing the robot does not: the depth frames and its own commands, no map, no route, no
-pose. What it cannot see it takes as free (it never stops the robot, which the env ends as
-``stuck``), and what it remembers is what the camera read: a depth frame of the wrong geometry
-(another camera, another field of view) breaks it, as it breaks the CNN.
+pose. What it cannot see, past those guesses, it takes as free (it never stops the robot, which
+the env ends as ``stuck``), and what it remembers is what the camera read: a depth frame of the
+wrong geometry (another camera, another field of view) breaks it, as it breaks the CNN.
 """
 
 from __future__ import annotations
@@ -42,7 +45,14 @@ from .onward import OnwardRule
 #: columns further in; if they are more than ``EDGE_JUMP`` metres apart it is not one surface.
 EDGE_SPAN = 4
 EDGE_JUMP = 0.3
-#: Spacing (m) of the points laid along a surface past the view's edge (``ShieldConfig.extend``).
+#: Two neighbouring kept columns' readings less than ``FILL_JUMP`` metres apart are taken as one
+#: surface (``ShieldConfig.fill``). Where they are not (a box's edge, the wall behind it), what
+#: lies between them is the box's shadow, unseen, and a gap that short is no way through: driving
+#: between two walls takes 0.33 m each side of the camera's line (the 0.6 m rule at the edge of a
+#: 57-degree view), 0.66 m in all.
+FILL_JUMP = 0.5
+#: Spacing (m) of the points laid along a surface: past the view's edge (``ShieldConfig.extend``)
+#: and between two neighbouring kept columns (``ShieldConfig.fill``).
 EXTEND_SPACING = 0.05
 #: Where (m) the look-ahead puts the points that do not count: out of reach of every pose.
 FAR = 1e6
@@ -80,6 +90,16 @@ class ShieldConfig:
     extend: float = 0.5
     """Metres a surface seen at either edge of the view is taken to go on beyond it: the wall a
     robot closes on at a slant is nearest just outside the view, where no frame has seen it yet."""
+    fill: bool = True
+    """Take the readings of two neighbouring kept columns less than ``FILL_JUMP`` apart as one
+    surface, with points every ``EXTEND_SPACING`` between them. A wall seen at a slant (the far
+    side of a corner, as the robot turns in beside it) gives one point every 0.1-0.3 m, and the
+    edge of the view slips between them; where the readings jump (a box's edge before the wall
+    behind it) the points lie in the box's shadow, which no frame has seen either."""
+    shadow: float = 0.3
+    """Metres a reading beside a further one (more than ``FILL_JUMP`` on) or none is taken to go
+    on behind itself, along its ray: the end of a wall seen against the far side of a corner hides
+    where the wall goes next, and a robot that turns in beside the corner meets it there."""
     onward: bool = True
     """Turn round again where the robot finds itself driving back along its own track, then not
     again for a while (:mod:`~torchrl_explore.control.onward`): in wide corridors the network
@@ -93,9 +113,10 @@ class ShieldConfig:
         if self.horizon > 5 or self.hold > 20:
             raise ValueError(f"ShieldConfig.horizon must be at most 5 (3 ** horizon sequences) and hold at most 20, "
                              f"got {self.horizon} and {self.hold}")
-        if not isinstance(self.onward, bool):
-            raise ValueError(f"ShieldConfig.onward must be true or false, got {self.onward!r}")
-        for name, top in (("margin", 1), ("contact_margin", 1), ("extend", 2)):
+        for name in ("fill", "onward"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ShieldConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        for name, top in (("margin", 1), ("contact_margin", 1), ("extend", 2), ("shadow", 1)):
             value = getattr(self, name)
             if not is_number(value) or not 0 <= value < top:
                 raise ValueError(f"ShieldConfig.{name} must be a number of metres in [0, {top}), got {value!r}")
@@ -152,6 +173,10 @@ class DepthShield:
         self._onward = None  # the robots' tracks (OnwardRule), where the config turns them round
         #: how far past the view's edges (m) a surface seen there is taken to go on
         self._edge_reach = torch.arange(1, int(config.extend / EXTEND_SPACING) + 1) * EXTEND_SPACING
+        #: where between two neighbouring columns' points (m from the first) the fill lays points
+        self._fill_at = torch.arange(1, math.ceil(FILL_JUMP / EXTEND_SPACING) if config.fill else 1) * EXTEND_SPACING
+        #: how far behind a reading (m) its shadow is taken to be solid
+        self._shadow_at = torch.arange(1, int(round(config.shadow / EXTEND_SPACING)) + 1) * EXTEND_SPACING
         self.overrides = 0
         """Commands changed so far (the network's own command was not allowed)."""
         self.decisions = 0
@@ -203,7 +228,8 @@ class DepthShield:
             raise ValueError(f"the shield reads {self.camera.height}x{self.camera.width} frames, got {h}x{w}")
         stride, device = self.config.column_stride, depth.device
         if self._points is None or self._points.shape[0] != n or self._points.device != device:
-            columns = len(range(0, w, stride)) + 2 * len(self._edge_reach)
+            kept = len(range(0, w, stride))
+            columns = kept + 2 * len(self._edge_reach) + (kept - 1) * (len(self._fill_at) + 2 * len(self._shadow_at))
             self._points = torch.zeros(n, self.config.memory, columns, 2, device=device)
             self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
@@ -231,8 +257,12 @@ class DepthShield:
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
         edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._edge_reach)
                  for i, j in ((0, EDGE_SPAN), (-1, -1 - EDGE_SPAN))]
-        self._points[:, 0] = torch.cat([points] + [e[0] for e in edges], 1)
-        self._valid[:, 0] = torch.cat([seen] + [e[1] for e in edges], 1)
+        fill = _fill(points, seen, self._fill_at)
+        shadows = [_shadow(points[:, a], seen[:, a], points[:, b], seen[:, b], f, self._shadow_at)
+                   for a, b in ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1)))]
+        extra = edges + [fill] + shadows
+        self._points[:, 0] = torch.cat([points] + [e[0] for e in extra], 1)
+        self._valid[:, 0] = torch.cat([seen] + [e[1] for e in extra], 1)
 
     def _scan(self, depth: torch.Tensor):
         """Per column the nearest reading nearer than the floor (N, columns), and whether there is one
@@ -329,4 +359,31 @@ def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach:
     return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
 
 
-__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
+def _fill(points: torch.Tensor, seen: torch.Tensor, at: torch.Tensor):
+    """Points (N, (C - 1) * F, 2) between each two neighbouring columns' points (N, C, 2), ``at``
+    (F,) metres from the first towards the second, and whether they count: where both columns
+    see something less than ``FILL_JUMP`` apart, and short of the second."""
+    start, along = points[:, :-1], points[:, 1:] - points[:, :-1]
+    length = along.norm(dim=-1, keepdim=True)  # (N, C - 1, 1)
+    at = at.to(points.device)
+    filled = start[:, :, None] + (along / length.clamp(min=1e-4))[:, :, None] * at[None, None, :, None]
+    ok = (seen[:, :-1] & seen[:, 1:])[..., None] & (length < FILL_JUMP) & (at[None, None] < length)
+    return filled.flatten(1, 2), ok.flatten(1, 2)
+
+
+def _shadow(near: torch.Tensor, near_seen: torch.Tensor, other: torch.Tensor, other_seen: torch.Tensor,
+            eye: float, at: torch.Tensor):
+    """Points (N, C' * F, 2) behind each column's point ``near`` (N, C', 2), ``at`` (F,) metres
+    on along its ray from the eye (``eye`` metres ahead of the base), and whether they count:
+    where its neighbouring column ``other`` sees nothing, or something more than ``FILL_JUMP``
+    from it and further from the eye."""
+    origin = near.new_tensor([eye, 0.0])
+    ray = near - origin
+    reach = ray.norm(dim=-1, keepdim=True)
+    beyond = ~other_seen | (((other - near).norm(dim=-1) >= FILL_JUMP) & ((other - origin).norm(dim=-1) > reach[..., 0]))
+    at = at.to(near.device)
+    behind = near[:, :, None] + (ray / reach.clamp(min=1e-4))[:, :, None] * at[None, None, :, None]
+    return behind.flatten(1, 2), (near_seen & beyond)[..., None].expand(-1, -1, at.numel()).flatten(1, 2)
+
+
+__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
