@@ -229,7 +229,7 @@ class DepthShield:
         stride, device = self.config.column_stride, depth.device
         if self._points is None or self._points.shape[0] != n or self._points.device != device:
             kept = len(range(0, w, stride))
-            columns = kept + 2 * len(self._edge_reach) + (kept - 1) * (len(self._fill_at) + 2 * len(self._shadow_at))
+            columns = kept + 2 * len(self._edge_reach) + (kept - 1) * len(self._fill_at) + kept * len(self._shadow_at)
             self._points = torch.zeros(n, self.config.memory, columns, 2, device=device)
             self._valid = torch.zeros(n, self.config.memory, columns, dtype=torch.bool, device=device)
             self._previous = torch.full((n,), REST, dtype=torch.long, device=device)
@@ -257,10 +257,7 @@ class DepthShield:
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
         edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._edge_reach)
                  for i, j in ((0, EDGE_SPAN), (-1, -1 - EDGE_SPAN))]
-        fill = _fill(points, seen, self._fill_at)
-        shadows = [_shadow(points[:, a], seen[:, a], points[:, b], seen[:, b], f, self._shadow_at)
-                   for a, b in ((slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1)))]
-        extra = edges + [fill] + shadows
+        extra = edges + [_fill(points, seen, self._fill_at), _shadow(points, seen, f, self._shadow_at)]
         self._points[:, 0] = torch.cat([points] + [e[0] for e in extra], 1)
         self._valid[:, 0] = torch.cat([seen] + [e[1] for e in extra], 1)
 
@@ -371,19 +368,21 @@ def _fill(points: torch.Tensor, seen: torch.Tensor, at: torch.Tensor):
     return filled.flatten(1, 2), ok.flatten(1, 2)
 
 
-def _shadow(near: torch.Tensor, near_seen: torch.Tensor, other: torch.Tensor, other_seen: torch.Tensor,
-            eye: float, at: torch.Tensor):
-    """Points (N, C' * F, 2) behind each column's point ``near`` (N, C', 2), ``at`` (F,) metres
-    on along its ray from the eye (``eye`` metres ahead of the base), and whether they count:
-    where its neighbouring column ``other`` sees nothing, or something more than ``FILL_JUMP``
-    from it and further from the eye."""
-    origin = near.new_tensor([eye, 0.0])
-    ray = near - origin
-    reach = ray.norm(dim=-1, keepdim=True)
-    beyond = ~other_seen | (((other - near).norm(dim=-1) >= FILL_JUMP) & ((other - origin).norm(dim=-1) > reach[..., 0]))
-    at = at.to(near.device)
-    behind = near[:, :, None] + (ray / reach.clamp(min=1e-4))[:, :, None] * at[None, None, :, None]
-    return behind.flatten(1, 2), (near_seen & beyond)[..., None].expand(-1, -1, at.numel()).flatten(1, 2)
+def _shadow(points: torch.Tensor, seen: torch.Tensor, eye: float, at: torch.Tensor):
+    """Points (N, C * F, 2) behind each column's point (N, C, 2), ``at`` (F,) metres on along its
+    ray from the eye (``eye`` metres ahead of the base), and whether they count: where a
+    neighbouring column, on either side, sees nothing, or something more than ``FILL_JUMP`` from
+    it and further from the eye (one shadow a column, whichever side casts it)."""
+    ray = points - points.new_tensor([eye, 0.0])
+    reach = ray.norm(dim=-1)  # (N, C)
+    apart = (points[:, 1:] - points[:, :-1]).norm(dim=-1) >= FILL_JUMP  # (N, C - 1)
+    right_beyond = ~seen[:, 1:] | (apart & (reach[:, 1:] > reach[:, :-1]))  # for columns 0 .. C - 2
+    left_beyond = ~seen[:, :-1] | (apart & (reach[:, :-1] > reach[:, 1:]))  # for columns 1 .. C - 1
+    edge = torch.zeros_like(seen[:, :1])
+    cast = seen & (torch.cat([right_beyond, edge], 1) | torch.cat([edge, left_beyond], 1))
+    at = at.to(points.device)
+    behind = points[:, :, None] + (ray / reach[..., None].clamp(min=1e-4))[:, :, None] * at[None, None, :, None]
+    return behind.flatten(1, 2), cast[..., None].expand(-1, -1, at.numel()).flatten(1, 2)
 
 
 __all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
