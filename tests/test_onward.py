@@ -11,7 +11,7 @@ import torch
 from torchrl_explore.batched.env import BatchedCorridorEnv
 from torchrl_explore.batched.motion import COMMAND_RESPONSE
 from torchrl_explore.commands import FORWARD, LEFT, REST, RIGHT
-from torchrl_explore.control.onward import QUIET, RELEASE, OnwardRule
+from torchrl_explore.control.onward import EXIT_RELEASE, QUIET, RELEASE, OnwardRule
 from torchrl_explore.control.shield import DepthShield, ShieldConfig
 
 EVERY = torch.ones(1, 3, dtype=torch.bool)  # the shield allows every command
@@ -76,6 +76,73 @@ def test_after_a_turn_round_it_keeps_quiet_for_a_while_and_the_shield_has_the_la
     wanted = [FORWARD] * 20 + u_turn
     sent, rule = _drive(wanted, allowed=no_left)
     assert rule.turns == 1 and sent == wanted  # it would turn, and may not
+
+
+def _dead_end_trip(depth=3.0):
+    """A robot (its pose from the motion table) drives 3 m east, left into a dead end ``depth`` m
+    deep, round at its end and out, until the rule would turn it round; round again and in (as
+    the rule would have it), round at the end and out to the mouth; then right, back west, the
+    way it came. Until the rule turns round a second time its commands do not go out (the shield
+    allows only the network's), so the trip is the same under any rule; from then on all do.
+    Returns the commands the network wanted and the rule sent, the headings (degrees, unwrapped)
+    after each, the step the mouth was reached at and the rule."""
+    rule = OnwardRule(1, torch.device("cpu"))
+    pose, previous, log = [0.0, 0.0, 0.0], [REST], []
+
+    def step(wanted, free=False):
+        allowed = EVERY if free else torch.nn.functional.one_hot(torch.tensor([wanted]), 3).bool()
+        out = int(rule(torch.tensor([wanted]), allowed))
+        ahead, left, turn = COMMAND_RESPONSE[previous[0]][out]
+        x, y, yaw = pose
+        pose[:] = [x + ahead * math.cos(yaw) - left * math.sin(yaw), y + ahead * math.sin(yaw) + left * math.cos(yaw),
+                   yaw + turn]
+        rule.move(torch.tensor([COMMAND_RESPONSE[previous[0]][out]]))
+        previous[0] = out
+        log.append((wanted, out, math.degrees(pose[2])))
+
+    def heading():
+        return math.degrees(pose[2])
+
+    while pose[0] < 3.0:
+        step(FORWARD)
+    while heading() < 90:
+        step(LEFT)
+    while pose[1] < depth - 0.6:
+        step(FORWARD)
+    while heading() < 270:
+        step(LEFT)
+    while not rule.turns:
+        step(FORWARD)
+    while heading() < 450:
+        step(LEFT)
+    while pose[1] < depth - 0.6:
+        step(FORWARD)
+    while heading() < 630:
+        step(LEFT)
+    while pose[1] > 0.3:
+        step(FORWARD)
+    mouth = len(log)
+    while heading() > 540 and rule.turns < 2:
+        step(RIGHT)
+    while rule.turns < 2 and len(log) < mouth + 40:
+        step(FORWARD)
+    for _ in range(30):
+        step(FORWARD, free=True)
+    return log, mouth, rule
+
+
+def test_a_wrong_turn_out_of_a_dead_end_is_undone():
+    """In a dead end the rule turns the robot round once, and lets it out the second time (the
+    same piece of track, within QUIET); at the mouth the robot turns back the way it came, and
+    the rule, though quiet, turns it round again, the other way (left: undoing the right turn),
+    until it faces within about EXIT_RELEASE degrees of the way it had come in on."""
+    log, mouth, rule = _dead_end_trip()
+    assert rule.turns == 2 and rule.exits == 1
+    changed = [i for i, (wanted, sent, _) in enumerate(log) if wanted != sent]
+    assert changed and changed[0] > mouth and all(log[i][1] == LEFT for i in changed)
+    heading = log[-1][2]
+    assert abs(math.remainder(heading, 360.0)) < EXIT_RELEASE + 20  # east again, as it came in
+    assert abs(math.remainder(log[mouth][2], 360.0) + 90) < 30  # it had come out facing south
 
 
 def test_the_track_is_kept_by_distance_so_faster_frames_turn_round_the_same():

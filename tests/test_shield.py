@@ -156,6 +156,49 @@ def test_neighbouring_readings_are_one_surface_and_a_near_one_casts_a_shadow(jum
             assert bool((torch.linalg.vector_norm(extra - eye, dim=1) > torch.linalg.vector_norm(near - eye)).all())
 
 
+def _column_frame(depth: torch.Tensor) -> torch.Tensor:
+    """A frame (1, H, W) whose every column reads ``depth`` (W,), metres (inf: nothing)."""
+    from torchrl_explore.sim.config import CameraConfig
+
+    camera = CameraConfig()
+    column = torch.where(torch.isfinite(depth), depth, torch.tensor(math.nan))
+    return column[None, None, :].expand(1, camera.height, camera.width).clone()
+
+
+@pytest.mark.parametrize("surface, extended", [("wall", True), ("cylinder", False)])
+def test_a_surface_at_the_view_s_edge_is_followed_on_only_where_it_is_straight(surface, extended):
+    """The view's right edge cuts, 1 m off, a flat wall at a slant or a 0.2 m cylinder through its
+    middle (every column reads the same depth down the frame). The wall is followed 0.5 m past
+    the edge (``extend``), on its own line; the cylinder's edge turns away (by 11 degrees over
+    the columns the shield follows it through), and its tangent, which would wall off the floor
+    beside it, is not laid."""
+    from torchrl_explore.batched.render import column_lateral
+    from torchrl_explore.sim.config import CameraConfig
+
+    camera = CameraConfig()
+    lateral = column_lateral(camera)  # metres to the left per metre of depth, per column
+    bearing = math.atan(float(lateral[-1]))  # the right edge's ray
+    centre = torch.tensor([math.cos(bearing), math.sin(bearing)])  # 1 m along it, camera frame
+    rays = torch.stack([torch.ones_like(lateral), lateral], -1)  # a column's point per metre of depth
+    if surface == "wall":  # through that point, 40 degrees off the ray
+        normal = torch.tensor([math.cos(bearing + math.radians(50)), math.sin(bearing + math.radians(50))])
+        depth = (normal @ centre) / (rays @ normal)
+        depth = torch.where(depth > 0, depth, torch.full_like(depth, math.inf))
+    else:  # the nearer of a ray's two crossings of the circle
+        a, b, c = (rays * rays).sum(-1), -2 * rays @ centre, float(centre @ centre) - 0.2 ** 2
+        disc = b * b - 4 * a * c
+        depth = torch.where(disc > 0, (-b - disc.clamp(min=0).sqrt()) / (2 * a), torch.full_like(a, math.inf))
+    shield = DepthShield(ShieldConfig())
+    shield(_column_frame(depth), torch.zeros(1, 3), torch.full((1,), REST))
+    kept, reach = len(range(0, camera.width, shield.config.column_stride)), len(shield._edge_reach)
+    right = slice(kept + reach, kept + 2 * reach)  # the right edge's points, after the left's
+    points, valid = shield._points[0, 0, right], shield._valid[0, 0, right]
+    assert int(valid.sum()) == (reach if extended else 0)
+    if extended:  # on the wall's line, beyond the edge column's point
+        eye = torch.tensor([camera.mount_forward, 0.0])
+        assert torch.allclose((points - eye) @ normal, (normal @ centre).expand(reach), atol=1e-4)
+
+
 #: Seed 2's commands in the cross on pybullet (episode 3, steps 410-430) from the pose at step 410:
 #: up the east arm, left into the top leg, then towards the corner where the north arm opens.
 CROSS_POSE, CROSS_COMMANDS = (6.54, 2.852, 1.164), (1, 1, 0, 0, 2, 0, 1, 0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 0, 2, 0, 2)

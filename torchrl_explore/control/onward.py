@@ -11,6 +11,11 @@ driving back; it then turns on in the direction it was turning (completing the l
 wherever the shield allows that turn, until it faces within :data:`RELEASE` degrees of the heading
 it had there. Then it does not turn round again for :data:`QUIET` metres of driving: in a dead end,
 where driving back is the only way on, the second time it finds itself driving out it goes on.
+Except where, at the dead end's mouth, it turns back the way it came (in a wide corridor it
+takes either way out about as often): driving back along track older than the point it turned
+round on, which headed another way than that point (the corridor before the dead end, not the
+dead end's own way in), it is turned round again, the other way from the turn it just made,
+until it faces within :data:`EXIT_RELEASE` degrees of the way it came in.
 
 The track is kept by distance driven (a point every :data:`SPACING` metres), so a camera that
 gives frames faster than the simulator's steps keeps the same track.
@@ -28,8 +33,12 @@ from ..worlds import wrap_angle
 
 #: Metres of driving between two points of the track (about one step of the simulator).
 SPACING = 0.12
-#: Points kept (48: the last 5.8 m driven).
+#: Points the rule turns round on (48: the last 5.8 m driven).
 TRAIL = 48
+#: Points kept (256: the last 31 m driven): after a turn round, the track a dead end's way out
+#: is checked against (:data:`SAME`): the way in, driven before the dead end's (up to 4 m deep)
+#: two ways in and two out.
+EXIT_TRAIL = 256
 #: The youngest point that counts (16: 1.9 m back): younger ones are the corner just driven.
 MIN_AGE = 16
 #: Metres from an old point within which the robot is back where it was.
@@ -44,6 +53,14 @@ LONGEST = 24
 #: Metres driven after a turn round before the next may begin: more than a turn round in a dead
 #: end (1.5-4 m deep), back to its end and out again takes.
 QUIET = 8.0
+#: Degrees within which a piece of track heads the way the last turn round's did: while quiet,
+#: driving back along it again is a dead end's way out, and goes on; driving back along a piece
+#: that heads another way is the wrong turn out of one (back where the robot came from), and is
+#: turned round again.
+SAME = 60.0
+#: Degrees from the old point's heading within which a wrong turn out of a dead end is undone:
+#: nearer than :data:`RELEASE`, so that the robot faces on along the corridor, not across it.
+EXIT_RELEASE = 45.0
 
 
 class OnwardRule:
@@ -51,16 +68,20 @@ class OnwardRule:
     displacement, then :meth:`__call__` with the shield's choice and what it allows."""
 
     def __init__(self, n: int, device: torch.device):
-        self._track = torch.zeros(n, TRAIL, 2, device=device)  # old positions, in the robot's frame
-        self._heading = torch.zeros(n, TRAIL, device=device)  # their headings (rad, unwrapped)
-        self._kept = torch.zeros(n, TRAIL, dtype=torch.bool, device=device)
+        self._track = torch.zeros(n, EXIT_TRAIL, 2, device=device)  # old positions, in the robot's frame
+        self._heading = torch.zeros(n, EXIT_TRAIL, device=device)  # their headings (rad, unwrapped)
+        self._kept = torch.zeros(n, EXIT_TRAIL, dtype=torch.bool, device=device)
         self._driven = torch.zeros(n, device=device)  # metres since the newest point
         self._turning = torch.zeros(n, device=device)  # +1 left, -1 right, 0 not turning round
         self._onward = torch.zeros(n, device=device)  # the heading to turn back to (rad)
+        self._release = torch.full((n,), RELEASE, device=device)  # degrees from it where the turn ends
+        self._hit_age = torch.zeros(n, dtype=torch.long, device=device)  # the last turn round's point, its age
         self._turned_for = torch.zeros(n, device=device)  # points driven while turning round
         self._quiet = torch.zeros(n, device=device)  # metres left before it may turn round again
         self.turns = 0
         """Turns round begun so far."""
+        self.exits = 0
+        """Of those, wrong turns out of a dead end undone."""
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the robots where ``mask`` (N,) is True (their episodes start again)."""
@@ -81,6 +102,7 @@ class OnwardRule:
         new = self._driven >= SPACING
         self._driven = torch.where(new, 0.0, self._driven)
         self._turned_for = self._turned_for + new
+        self._hit_age = self._hit_age + new
         lay = new[:, None]
         self._track = torch.where(lay[..., None], self._track.roll(1, 1), self._track)
         self._heading = torch.where(lay, self._heading.roll(1, 1), self._heading)
@@ -93,24 +115,39 @@ class OnwardRule:
         """The commands (N,) to run: ``chosen`` (the shield's), or the turn of a robot turning
         round where ``allowed`` (N, 3) lets it."""
         # the points old enough to count, where the robot is back, heading the other way
-        old = slice(MIN_AGE, None)
-        back = wrap_angle(self._heading[:, old]).abs() > math.radians(BACK)
-        near = self._track[:, old].square().sum(-1) < RADIUS ** 2
-        hit = self._kept[:, old] & near & back
-        begin = (self._turning == 0) & hit.any(1) & (self._quiet == 0)
-        # the way it was turning: its heading now from the point MIN_AGE back (unwrapped)
-        way = torch.where(self._heading[:, MIN_AGE] <= 0, 1.0, -1.0)
+        heading = self._heading[:, MIN_AGE:]
+        back = wrap_angle(heading).abs() > math.radians(BACK)
+        near = self._track[:, MIN_AGE:].square().sum(-1) < RADIUS ** 2
+        hit = self._kept[:, MIN_AGE:] & near & back
+        idle = self._turning == 0
+        # free to turn round: on the last TRAIL points; while quiet (the last turn round was
+        # less than QUIET metres ago): on the points older than the one it turned round on (the
+        # way into the dead end and before it), where they headed another way than that one
+        age = torch.arange(MIN_AGE, self._heading.shape[1], device=hit.device)
+        recent = hit & (age < TRAIL)
+        elsewhere = hit & (age > self._hit_age[:, None]) & (
+            wrap_angle(heading - self._onward[:, None]).abs() > math.radians(SAME))
+        quiet = self._quiet > 0
+        hit = torch.where(quiet[:, None], elsewhere, recent)
+        begin = idle & hit.any(1)
+        # the way it was turning: its heading now from the point MIN_AGE back (unwrapped); out of
+        # a dead end, the other way (it undoes the wrong turn it just made)
+        way = torch.where(self._heading[:, MIN_AGE] <= 0, 1.0, -1.0) * torch.where(quiet, -1.0, 1.0)
         self._turning = torch.where(begin, way, self._turning)
-        first_hit = self._heading[:, old].gather(1, hit.float().argmax(1, keepdim=True))[:, 0]
-        self._onward = torch.where(begin, first_hit, self._onward)
+        first = hit.float().argmax(1, keepdim=True)
+        self._onward = torch.where(begin, heading.gather(1, first)[:, 0], self._onward)
+        self._hit_age = torch.where(begin, MIN_AGE + first[:, 0], self._hit_age)
+        self._release = torch.where(begin, torch.where(quiet, EXIT_RELEASE, RELEASE), self._release)
         self._turned_for = torch.where(begin, 0.0, self._turned_for)
         self._quiet = torch.where(begin, QUIET, self._quiet)
         self.turns += int(begin.sum())
-        done = (wrap_angle(self._onward).abs() < math.radians(RELEASE)) | (self._turned_for > LONGEST)
+        self.exits += int((begin & quiet).sum())
+        done = (wrap_angle(self._onward).abs() < torch.deg2rad(self._release)) | (self._turned_for > LONGEST)
         self._turning = torch.where(done, 0.0, self._turning)
         turn = torch.where(self._turning > 0, LEFT, RIGHT)
         use = (self._turning != 0) & allowed.gather(1, turn[:, None])[:, 0]
         return torch.where(use, turn, chosen)
 
 
-__all__ = ["BACK", "LONGEST", "MIN_AGE", "OnwardRule", "QUIET", "RADIUS", "RELEASE", "SPACING", "TRAIL"]
+__all__ = ["BACK", "EXIT_RELEASE", "EXIT_TRAIL", "LONGEST", "MIN_AGE", "OnwardRule", "QUIET", "RADIUS", "RELEASE", "SAME",
+           "SPACING", "TRAIL"]

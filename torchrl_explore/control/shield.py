@@ -45,6 +45,13 @@ from .onward import OnwardRule
 #: columns further in; if they are more than ``EDGE_JUMP`` metres apart it is not one surface.
 EDGE_SPAN = 4
 EDGE_JUMP = 0.3
+#: ... and only where it is straight: the two halves of that span (edge to middle column, middle
+#: to inner) turn by less than this many degrees. A round obstacle cut by the view's edge turns
+#: away (a 0.2 m cylinder 1 m off, cut through its middle, by 11 degrees), and its tangent,
+#: followed on, would wall off the way past it. A flat wall's halves are in line, and through the
+#: Kinect noise model they stay within this: driving complex_world, 95% of the edges the jump test
+#: passes are followed on, on exact frames as through the noise.
+EDGE_BEND = 10.0
 #: Two neighbouring kept columns' readings less than ``FILL_JUMP`` metres apart are taken as one
 #: surface (``ShieldConfig.fill``). Where they are not (a box's edge, the wall behind it), what
 #: lies between them is the box's shadow, unseen, and a gap that short is no way through: driving
@@ -88,8 +95,9 @@ class ShieldConfig:
     column_stride: int = 4
     """Every how many image columns one point is kept (4: 40 points a frame, 2.7 cm apart at 1 m)."""
     extend: float = 0.5
-    """Metres a surface seen at either edge of the view is taken to go on beyond it: the wall a
-    robot closes on at a slant is nearest just outside the view, where no frame has seen it yet."""
+    """Metres a surface seen at either edge of the view is taken to go on beyond it, where it is
+    straight there (:data:`EDGE_BEND`): the wall a robot closes on at a slant is nearest just
+    outside the view, where no frame has seen it yet."""
     fill: bool = True
     """Take the readings of two neighbouring kept columns less than ``FILL_JUMP`` apart as one
     surface, with points every ``EXTEND_SPACING`` between them. A wall seen at a slant (the far
@@ -255,8 +263,9 @@ class DepthShield:
         near, seen = self._scan(depth[:, :, ::stride])
         f = self.camera.mount_forward
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
-        edges = [_extend(points[:, i], points[:, j], seen[:, i] & seen[:, j], self._edge_reach)
-                 for i, j in ((0, EDGE_SPAN), (-1, -1 - EDGE_SPAN))]
+        half = EDGE_SPAN // 2
+        edges = [_extend(points[:, [i, m, j]], seen[:, i] & seen[:, m] & seen[:, j], self._edge_reach)
+                 for i, m, j in ((0, half, EDGE_SPAN), (-1, -1 - half, -1 - EDGE_SPAN))]
         extra = edges + [_fill(points, seen, self._fill_at), _shadow(points, seen, f, self._shadow_at)]
         self._points[:, 0] = torch.cat([points] + [e[0] for e in extra], 1)
         self._valid[:, 0] = torch.cat([seen] + [e[1] for e in extra], 1)
@@ -344,14 +353,19 @@ def _pose_views(pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return rotate, offset
 
 
-def _extend(edge: torch.Tensor, inner: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
-    """Points (N, R, 2) along the surface through an edge column's point and one further in, past
-    the edge by ``reach`` (R,) metres, and whether they count (N, R): only where both columns see
-    it and they are near each other (one surface, not a jump from a near box to a far wall)."""
+def _extend(span: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
+    """Points (N, R, 2) along the surface through an edge column's point and one further in
+    (``span``: (N, 3, 2), the edge's, the middle column's and the inner one's), past the edge by
+    ``reach`` (R,) metres, and whether they count (N, R): only where the columns see it, the
+    edge's and the inner one's are near each other (one surface, not a jump from a near box to
+    a far wall) and the surface is straight (its halves turn by under ``EDGE_BEND``)."""
+    edge, mid, inner = span.unbind(1)
     along = edge - inner
-    length = along.norm(dim=-1, keepdim=True)
-    ok = valid & (length[:, 0] < EDGE_JUMP) & (length[:, 0] > 1e-4)
-    direction = along / length.clamp(min=1e-4)
+    length = along.norm(dim=-1)
+    outer, core = edge - mid, mid - inner
+    turn = (outer * core).sum(-1) / (outer.norm(dim=-1) * core.norm(dim=-1)).clamp(min=1e-8)
+    ok = valid & (length < EDGE_JUMP) & (length > 1e-4) & (turn > math.cos(math.radians(EDGE_BEND)))
+    direction = along / length[:, None].clamp(min=1e-4)
     reach = reach.to(edge.device)
     return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
 
@@ -385,4 +399,4 @@ def _shadow(points: torch.Tensor, seen: torch.Tensor, eye: float, at: torch.Tens
     return behind.flatten(1, 2), cast[..., None].expand(-1, -1, at.numel()).flatten(1, 2)
 
 
-__all__ = ["DepthShield", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
+__all__ = ["DepthShield", "EDGE_BEND", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
