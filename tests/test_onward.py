@@ -9,7 +9,7 @@ import math
 import torch
 
 from torchrl_explore.batched.env import BatchedCorridorEnv
-from torchrl_explore.batched.motion import COMMAND_RESPONSE
+from torchrl_explore.batched.motion import COMMAND_RESPONSE, step_poses
 from torchrl_explore.commands import FORWARD, LEFT, REST, RIGHT
 from torchrl_explore.control.onward import EXIT_RELEASE, QUIET, RELEASE, OnwardRule
 from torchrl_explore.control.shield import DepthShield, ShieldConfig
@@ -86,43 +86,39 @@ def _dead_end_trip(depth=3.0):
     allows only the network's), so the trip is the same under any rule; from then on all do.
     Returns the commands the network wanted and the rule sent, the headings (degrees, unwrapped)
     after each, the step the mouth was reached at and the rule."""
-    rule = OnwardRule(1, torch.device("cpu"))
-    pose, previous, log = [0.0, 0.0, 0.0], [REST], []
+    rule, response = OnwardRule(1, torch.device("cpu")), torch.tensor(COMMAND_RESPONSE)
+    pose, previous, heading, log = torch.zeros(1, 3), torch.full((1,), REST), 0.0, []  # heading unwrapped
 
     def step(wanted, free=False):
+        nonlocal pose, previous, heading
         allowed = EVERY if free else torch.nn.functional.one_hot(torch.tensor([wanted]), 3).bool()
-        out = int(rule(torch.tensor([wanted]), allowed))
-        ahead, left, turn = COMMAND_RESPONSE[previous[0]][out]
-        x, y, yaw = pose
-        pose[:] = [x + ahead * math.cos(yaw) - left * math.sin(yaw), y + ahead * math.sin(yaw) + left * math.cos(yaw),
-                   yaw + turn]
-        rule.move(torch.tensor([COMMAND_RESPONSE[previous[0]][out]]))
-        previous[0] = out
-        log.append((wanted, out, math.degrees(pose[2])))
+        out = rule(torch.tensor([wanted]), allowed)
+        move = response[previous, out]  # (1, 3): ahead, left, turn
+        pose = step_poses(pose, previous, out, response)
+        rule.move(move)
+        previous, heading = out, heading + math.degrees(float(move[0, 2]))
+        log.append((wanted, int(out), heading))
 
-    def heading():
-        return math.degrees(pose[2])
-
-    while pose[0] < 3.0:
+    while pose[0, 0] < 3.0:
         step(FORWARD)
-    while heading() < 90:
+    while heading < 90:
         step(LEFT)
-    while pose[1] < depth - 0.6:
+    while pose[0, 1] < depth - 0.6:
         step(FORWARD)
-    while heading() < 270:
+    while heading < 270:
         step(LEFT)
     while not rule.turns:
         step(FORWARD)
-    while heading() < 450:
+    while heading < 450:
         step(LEFT)
-    while pose[1] < depth - 0.6:
+    while pose[0, 1] < depth - 0.6:
         step(FORWARD)
-    while heading() < 630:
+    while heading < 630:
         step(LEFT)
-    while pose[1] > 0.3:
+    while pose[0, 1] > 0.3:
         step(FORWARD)
     mouth = len(log)
-    while heading() > 540 and rule.turns < 2:
+    while heading > 540 and rule.turns < 2:
         step(RIGHT)
     while rule.turns < 2 and len(log) < mouth + 40:
         step(FORWARD)

@@ -74,7 +74,7 @@ class OnwardRule:
         self._driven = torch.zeros(n, device=device)  # metres since the newest point
         self._turning = torch.zeros(n, device=device)  # +1 left, -1 right, 0 not turning round
         self._onward = torch.zeros(n, device=device)  # the heading to turn back to (rad)
-        self._release = torch.full((n,), RELEASE, device=device)  # degrees from it where the turn ends
+        self._release = torch.full((n,), math.radians(RELEASE), device=device)  # how near it (rad) the turn ends
         self._hit_age = torch.zeros(n, dtype=torch.long, device=device)  # the last turn round's point, its age
         self._turned_for = torch.zeros(n, device=device)  # points driven while turning round
         self._quiet = torch.zeros(n, device=device)  # metres left before it may turn round again
@@ -137,12 +137,13 @@ class OnwardRule:
         first = hit.float().argmax(1, keepdim=True)
         self._onward = torch.where(begin, heading.gather(1, first)[:, 0], self._onward)
         self._hit_age = torch.where(begin, MIN_AGE + first[:, 0], self._hit_age)
-        self._release = torch.where(begin, torch.where(quiet, EXIT_RELEASE, RELEASE), self._release)
+        self._release = torch.where(begin, torch.where(quiet, math.radians(EXIT_RELEASE), math.radians(RELEASE)),
+                                    self._release)
         self._turned_for = torch.where(begin, 0.0, self._turned_for)
         self._quiet = torch.where(begin, QUIET, self._quiet)
         self.turns += int(begin.sum())
         self.exits += int((begin & quiet).sum())
-        done = (wrap_angle(self._onward).abs() < torch.deg2rad(self._release)) | (self._turned_for > LONGEST)
+        done = (wrap_angle(self._onward).abs() < self._release) | (self._turned_for > LONGEST)
         self._turning = torch.where(done, 0.0, self._turning)
         turn = torch.where(self._turning > 0, LEFT, RIGHT)
         use = (self._turning != 0) & allowed.gather(1, turn[:, None])[:, 0]
