@@ -11,7 +11,7 @@ import torch
 from torchrl_explore.batched.env import BatchedCorridorEnv
 from torchrl_explore.batched.motion import COMMAND_RESPONSE, step_poses
 from torchrl_explore.commands import FORWARD, LEFT, REST, RIGHT
-from torchrl_explore.control.onward import EXIT_RELEASE, QUIET, RELEASE, OnwardRule
+from torchrl_explore.control.onward import EXIT_RELEASE, MOUTH_ALIGNED, QUIET, RELEASE, OnwardRule
 from torchrl_explore.control.shield import DepthShield, ShieldConfig
 
 EVERY = torch.ones(1, 3, dtype=torch.bool)  # the shield allows every command
@@ -78,14 +78,15 @@ def test_after_a_turn_round_it_keeps_quiet_for_a_while_and_the_shield_has_the_la
     assert rule.turns == 1 and sent == wanted  # it would turn, and may not
 
 
-def _dead_end_trip(depth=3.0):
+def _dead_end_trip(depth=3.0, free_at_mouth=False):
     """A robot (its pose from the motion table) drives 3 m east, left into a dead end ``depth`` m
     deep, round at its end and out, until the rule would turn it round; round again and in (as
     the rule would have it), round at the end and out to the mouth; then right, back west, the
     way it came. Until the rule turns round a second time its commands do not go out (the shield
     allows only the network's), so the trip is the same under any rule; from then on all do.
-    Returns the commands the network wanted and the rule sent, the headings (degrees, unwrapped)
-    after each, the step the mouth was reached at and the rule."""
+    With ``free_at_mouth`` the shield allows every command from the mouth on (the network still
+    says right, 20 steps at most). Returns the commands the network wanted and the rule sent, the
+    headings (degrees, unwrapped) after each, the step the mouth was reached at and the rule."""
     rule, response = OnwardRule(1, torch.device("cpu")), torch.tensor(COMMAND_RESPONSE)
     pose, previous, heading, log = torch.zeros(1, 3), torch.full((1,), REST), 0.0, []  # heading unwrapped
 
@@ -118,8 +119,8 @@ def _dead_end_trip(depth=3.0):
     while pose[0, 1] > 0.3:
         step(FORWARD)
     mouth = len(log)
-    while heading > 540 and rule.turns < 2:
-        step(RIGHT)
+    while heading > 540 and rule.turns < 2 and len(log) < mouth + 20:
+        step(RIGHT, free=free_at_mouth)
     while rule.turns < 2 and len(log) < mouth + 40:
         step(FORWARD)
     for _ in range(30):
@@ -139,6 +140,20 @@ def test_a_wrong_turn_out_of_a_dead_end_is_undone():
     heading = log[-1][2]
     assert abs(math.remainder(heading, 360.0)) < EXIT_RELEASE + 20  # east again, as it came in
     assert abs(math.remainder(log[mouth][2], 360.0) + 90) < 30  # it had come out facing south
+
+
+def test_at_a_dead_end_s_mouth_the_turn_back_the_way_it_came_is_not_sent():
+    """The same trip, with the shield allowing every command at the mouth: the network's right
+    turns (back west, where the robot came from) go out as left turns until the robot faces
+    within about MOUTH_ALIGNED degrees of east, the way it had come in, and it drives on east
+    without a turn round: in a corridor too narrow to turn round in, the shield would not allow
+    the undoing of a wrong turn (the test above)."""
+    log, mouth, rule = _dead_end_trip(free_at_mouth=True)
+    assert rule.turns == 1 and rule.exits == 0 and rule.vetoes > 0
+    changed = [i for i, (wanted, sent, _) in enumerate(log) if wanted != sent]
+    assert changed and changed[0] >= mouth and all(log[i][1] == LEFT and log[i][0] == RIGHT for i in changed)
+    assert rule.vetoes == len(changed)
+    assert abs(math.remainder(log[-1][2], 360.0)) < MOUTH_ALIGNED + 20  # east, as it came in
 
 
 def test_the_track_is_kept_by_distance_so_faster_frames_turn_round_the_same():

@@ -15,7 +15,11 @@ Except where, at the dead end's mouth, it turns back the way it came (in a wide 
 takes either way out about as often): driving back along track older than the point it turned
 round on, which headed another way than that point (the corridor before the dead end, not the
 dead end's own way in), it is turned round again, the other way from the turn it just made,
-until it faces within :data:`EXIT_RELEASE` degrees of the way it came in.
+until it faces within :data:`EXIT_RELEASE` degrees of the way it came in. Where the corridor is
+too narrow to turn round in, the shield does not allow that, so the wrong turn is stopped before
+it is made: driving out of the dead end (back along its way in), near its mouth, a turn away from
+the heading of the corridor before it goes out as the turn towards it, or forward, until the
+robot faces within :data:`MOUTH_ALIGNED` degrees of that heading.
 
 The track is kept by distance driven (a point every :data:`SPACING` metres), so a camera that
 gives frames faster than the simulator's steps keeps the same track.
@@ -28,7 +32,7 @@ import math
 import torch
 
 from ..batched.motion import into_frame
-from ..commands import LEFT, RIGHT
+from ..commands import FORWARD, LEFT, RIGHT
 from ..worlds import wrap_angle
 
 #: Metres of driving between two points of the track (about one step of the simulator).
@@ -58,6 +62,13 @@ QUIET = 8.0
 #: that heads another way is the wrong turn out of one (back where the robot came from), and is
 #: turned round again.
 SAME = 60.0
+#: Metres from the track of the corridor before a dead end within which a robot driving out of it
+#: is at its mouth: a robot that cut the corner going in comes out more than a corridor's width
+#: from where it drove.
+MOUTH_RADIUS = 2.0
+#: Degrees from the heading of the corridor before a dead end within which a robot at its mouth
+#: faces along it: until then, a turn away from it (back where the robot came from) is not sent.
+MOUTH_ALIGNED = 20.0
 #: Degrees from the old point's heading within which a wrong turn out of a dead end is undone:
 #: nearer than :data:`RELEASE`, so that the robot faces on along the corridor, not across it.
 EXIT_RELEASE = 45.0
@@ -78,10 +89,13 @@ class OnwardRule:
         self._hit_age = torch.zeros(n, dtype=torch.long, device=device)  # the last turn round's point, its age
         self._turned_for = torch.zeros(n, device=device)  # points driven while turning round
         self._quiet = torch.zeros(n, device=device)  # metres left before it may turn round again
+        self._leaving = torch.zeros(n, dtype=torch.bool, device=device)  # driving out of a dead end
         self.turns = 0
         """Turns round begun so far."""
         self.exits = 0
         """Of those, wrong turns out of a dead end undone."""
+        self.vetoes = 0
+        """Wrong turns at a dead end's mouth not sent (:data:`MOUTH_ALIGNED`)."""
 
     def reset(self, mask: torch.Tensor) -> None:
         """Forget the robots where ``mask`` (N,) is True (their episodes start again)."""
@@ -89,6 +103,7 @@ class OnwardRule:
         self._driven[mask] = 0.0
         self._turning[mask] = 0.0
         self._quiet[mask] = 0.0
+        self._leaving[mask] = False
 
     def move(self, step: torch.Tensor) -> None:
         """Carry the track into each robot's frame after a displacement (N, 3: ahead, left, turn),
@@ -117,7 +132,8 @@ class OnwardRule:
         # the points old enough to count, where the robot is back, heading the other way
         heading = self._heading[:, MIN_AGE:]
         back = wrap_angle(heading).abs() > math.radians(BACK)
-        near = self._track[:, MIN_AGE:].square().sum(-1) < RADIUS ** 2
+        distance = self._track[:, MIN_AGE:].square().sum(-1)
+        near = distance < RADIUS ** 2
         hit = self._kept[:, MIN_AGE:] & near & back
         idle = self._turning == 0
         # free to turn round: on the last TRAIL points; while quiet (the last turn round was
@@ -125,8 +141,10 @@ class OnwardRule:
         # way into the dead end and before it), where they headed another way than that one
         age = torch.arange(MIN_AGE, self._heading.shape[1], device=hit.device)
         recent = hit & (age < TRAIL)
-        elsewhere = hit & (age > self._hit_age[:, None]) & (
-            wrap_angle(heading - self._onward[:, None]).abs() > math.radians(SAME))
+        older = self._kept[:, MIN_AGE:] & (age > self._hit_age[:, None])
+        same = wrap_angle(heading - self._onward[:, None]).abs() < math.radians(SAME)
+        before = older & ~same
+        elsewhere = before & near & back
         quiet = self._quiet > 0
         hit = torch.where(quiet[:, None], elsewhere, recent)
         begin = idle & hit.any(1)
@@ -141,14 +159,33 @@ class OnwardRule:
                                     self._release)
         self._turned_for = torch.where(begin, 0.0, self._turned_for)
         self._quiet = torch.where(begin, QUIET, self._quiet)
+        # driving out of a dead end: back along the way in (the track older than the point the
+        # robot turned round on, that headed as that point did), after driving in again and round
+        # (MIN_AGE points at least since the turn round: sooner, it is still going round where it
+        # turned); until past the mouth
+        way_out = (older & same & near & back).any(1) & (self._turned_for > MIN_AGE)
+        self._leaving = (self._leaving | way_out) & quiet & ~begin
         self.turns += int(begin.sum())
         self.exits += int((begin & quiet).sum())
         done = (wrap_angle(self._onward).abs() < self._release) | (self._turned_for > LONGEST)
         self._turning = torch.where(done, 0.0, self._turning)
         turn = torch.where(self._turning > 0, LEFT, RIGHT)
         use = (self._turning != 0) & allowed.gather(1, turn[:, None])[:, 0]
-        return torch.where(use, turn, chosen)
+        chosen = torch.where(use, turn, chosen)
+        # out of a dead end, near its mouth (the corridor before it within MOUTH_RADIUS): a turn
+        # away from that corridor's heading is the way back; the turn towards it goes out
+        # instead, or forward, where the shield allows either; facing along it, it is left
+        before = before & (distance < MOUTH_RADIUS ** 2)
+        towards = wrap_angle(heading.gather(1, before.float().argmax(1, keepdim=True))[:, 0])
+        mouth = self._leaving & (self._turning == 0) & before.any(1)
+        self._leaving = self._leaving & ~(mouth & (towards.abs() < math.radians(MOUTH_ALIGNED)))
+        mouth = mouth & (towards.abs() > math.radians(MOUTH_ALIGNED)) & (towards.abs() < math.radians(BACK))
+        away, to = torch.where(towards > 0, RIGHT, LEFT), torch.where(towards > 0, LEFT, RIGHT)
+        instead = torch.where(allowed.gather(1, to[:, None])[:, 0], to, FORWARD)
+        veto = mouth & (chosen == away) & allowed.gather(1, instead[:, None])[:, 0]
+        self.vetoes += int(veto.sum())
+        return torch.where(veto, instead, chosen)
 
 
-__all__ = ["BACK", "EXIT_RELEASE", "EXIT_TRAIL", "LONGEST", "MIN_AGE", "OnwardRule", "QUIET", "RADIUS", "RELEASE", "SAME",
+__all__ = ["BACK", "EXIT_RELEASE", "EXIT_TRAIL", "LONGEST", "MIN_AGE", "MOUTH_ALIGNED", "MOUTH_RADIUS", "OnwardRule", "QUIET", "RADIUS", "RELEASE", "SAME",
            "SPACING", "TRAIL"]
