@@ -1,7 +1,7 @@
 """Cost of the depth-memory safety shield per step, beside the policy it guards. JSON.
 
     python benchmarks/bench_shield.py [--robots 1 16 64] [--steps 100] [--horizon 3] [--hold 5] [--no-onward]
-        [--no-fill] [--shadow 0.3]
+        [--no-fill] [--shadow 0.3] [--no-carve]
 
 For each number of robots: ``DepthShield`` (remember the frames, look ahead, choose) on frames of
 complex_world from the batched backend, one torch thread, its memory full (16 frames driven
@@ -64,10 +64,11 @@ def main() -> None:
     parser.add_argument("--no-onward", action="store_true", help="without the onward rule (its cost: the difference)")
     parser.add_argument("--no-fill", action="store_true", help="without the points between neighbouring columns")
     parser.add_argument("--shadow", type=float, default=ShieldConfig.shadow, help="metres of shadow (0: none)")
+    parser.add_argument("--no-carve", action="store_true", help="keep the guesses later frames see through")
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = ShieldConfig(horizon=args.horizon, hold=args.hold, onward=not args.no_onward, fill=not args.no_fill,
-                          shadow=args.shadow)
+                          shadow=args.shadow, carve=not args.no_carve)
     perception, actor, _ = load_policy(policy_path("explorer"))
     policy = GreedyPolicy(perception, actor)
     with torch.no_grad():

@@ -199,6 +199,63 @@ def test_a_surface_at_the_view_s_edge_is_followed_on_only_where_it_is_straight(s
         assert torch.allclose((points - eye) @ normal, (normal @ centre).expand(reach), atol=1e-4)
 
 
+def _wall_frame(normal: torch.Tensor, offset: float, pose: torch.Tensor) -> torch.Tensor:
+    """The frame of a robot at ``pose`` (x, y, yaw: in the first frame's base frame) before the
+    wall ``normal . (p - eye) = offset`` (p in that base frame, ``eye`` the camera there)."""
+    from torchrl_explore.batched.render import column_lateral
+    from torchrl_explore.sim.config import CameraConfig
+
+    camera = CameraConfig()
+    eye = torch.tensor([camera.mount_forward, 0.0])
+    cos, sin = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    turn = torch.tensor([[cos, -sin], [sin, cos]])
+    rays = torch.stack([torch.ones(camera.width), column_lateral(camera)], -1) @ turn.T
+    here = pose[:2] + turn @ eye - eye
+    depth = (offset - normal @ here) / (rays @ normal)
+    return _column_frame(torch.where(depth > 0, depth, torch.full_like(depth, math.inf)))
+
+
+@pytest.mark.parametrize("wall_there", [False, True])
+def test_a_guess_a_later_frame_sees_through_is_dropped(wall_there):
+    """The wall of the test above, followed past the view's right edge (seen in the right quarter of
+    the view: the edge of what is seen casts a shadow); then the robot turns right twice, bringing
+    those points into view. Where the later frames read nothing there (a box's
+    face followed on past its corner, into the gap beside it), the guess is dropped (``carve``),
+    and kept without it; where they read the wall, it stays. What the frames read, and the
+    shadow, are never dropped."""
+    from torchrl_explore.batched.motion import COMMAND_RESPONSE, step_poses
+    from torchrl_explore.batched.render import column_lateral
+    from torchrl_explore.sim.config import CameraConfig
+
+    camera = CameraConfig()
+    bearing = math.atan(float(column_lateral(camera)[-1]))
+    centre = torch.tensor([math.cos(bearing), math.sin(bearing)])
+    normal = torch.tensor([math.cos(bearing + math.radians(50)), math.sin(bearing + math.radians(50))])
+    offset = float(normal @ centre)
+    response = torch.tensor(COMMAND_RESPONSE)
+    for carve in (True, False):
+        shield = DepthShield(ShieldConfig(carve=carve))
+        kept, reach = len(range(0, camera.width, shield.config.column_stride)), len(shield._edge_reach)
+        right = slice(kept + reach, kept + 2 * reach)
+        pose, previous = torch.zeros(1, 3), torch.full((1,), REST)
+        frame = _wall_frame(normal, offset, pose[0])
+        frame[..., :3 * camera.width // 4] = math.nan
+        shield(frame, torch.zeros(1, 3), previous)
+        edges = torch.zeros_like(shield._valid[0, 0])
+        edges[kept:kept + 2 * reach] = True
+        first = shield._valid[0, 0].clone()
+        assert int(first[right].sum()) == reach and int(first[kept + 2 * reach:].sum()) > 0  # the shadow's points
+        seen = first[~edges]
+        for _ in range(2):
+            action = torch.full((1,), RIGHT)
+            pose, previous = step_poses(pose, previous, action, response), action
+            frame = _wall_frame(normal, offset, pose[0]) if wall_there else _column_frame(torch.full((camera.width,), math.inf))
+            shield(frame, torch.zeros(1, 3), action)
+        guessed = shield._valid[0, 2, right]  # the first frame's guess, two frames on
+        assert int(guessed.sum()) == (reach if wall_there or not carve else 0)
+        assert torch.equal(shield._valid[0, 2][~edges], seen)
+
+
 #: Seed 2's commands in the cross on pybullet (episode 3, steps 410-430) from the pose at step 410:
 #: up the east arm, left into the top leg, then towards the corner where the north arm opens.
 CROSS_POSE, CROSS_COMMANDS = (6.54, 2.852, 1.164), (1, 1, 0, 0, 2, 0, 1, 0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 0, 2, 0, 2)

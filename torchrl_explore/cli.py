@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     shield.add_argument("--shield", metavar="JSON",
                         help="drive through a depth-memory safety shield with these options (a JSON object, "
                              "'{}' for the defaults: memory, horizon, hold, margin, contact_margin, "
-                             "column_stride, extend, onward), instead of the policy file's own")
+                             "column_stride, extend, fill, shadow, carve, onward), instead of the policy file's own")
     shield.add_argument("--no-shield", action="store_true",
                         help="drive the network's own commands, even where the policy file carries a shield")
     ev.add_argument("--threads", type=int, default=1,

@@ -9,7 +9,9 @@ drives (dead reckoning with the pybullet robot's measured response to each comma
 :data:`~torchrl_explore.batched.motion.COMMAND_RESPONSE`). Neighbouring columns' points that lie
 near each other are joined into one surface (``fill``), and a point whose neighbour is far
 beyond it, or sees nothing, casts a short shadow behind it (``shadow``): a wall's end seen
-against the far side of a corner hides where the wall goes next. Before a command goes out it looks
+against the far side of a corner hides where the wall goes next. A surface seen at the view's
+edge is taken to go on past it (``extend``), except where a later frame sees through it
+(``carve``). Before a command goes out it looks
 ahead along every sequence of ``horizon`` commands, each then held for ``hold`` steps more, and
 counts per sequence the steps before a remembered point would be in view nearer than the env's
 ``min_depth`` (plus ``margin``) or touch the base. The commands with a sequence that stays clear
@@ -61,6 +63,10 @@ FILL_JUMP = 0.5
 #: Spacing (m) of the points laid along a surface: past the view's edge (``ShieldConfig.extend``)
 #: and between two neighbouring kept columns (``ShieldConfig.fill``).
 EXTEND_SPACING = 0.05
+#: Metres by which a later frame must read further than a guessed point, in the columns either
+#: side of it, to see through it (``ShieldConfig.carve``): more than the dead reckoning drifts
+#: over a memory's 2 m and the Kinect's depth noise (2.6 cm at 4 m).
+CARVE_SLACK = 0.15
 #: Where (m) the look-ahead puts the points that do not count: out of reach of every pose.
 FAR = 1e6
 #: Points x poses the look-ahead takes at a time (robots are grouped to stay under it).
@@ -108,6 +114,13 @@ class ShieldConfig:
     """Metres a reading beside a further one (more than ``FILL_JUMP`` on) or none is taken to go
     on behind itself, along its ray: the end of a wall seen against the far side of a corner hides
     where the wall goes next, and a robot that turns in beside the corner meets it there."""
+    carve: bool = True
+    """Drop a point of a surface followed past the view's edge (``extend``) that a later frame
+    sees through: the columns either side of it read, by more than :data:`CARVE_SLACK`, further
+    than it (or nothing). A box's face seen at the view's edge, followed on, goes on past the
+    box's corner into the gap beside it; the frames that look into the gap read the wall beyond.
+    The ``fill`` and ``shadow`` points stay: dropped the same way, the tight rings' corners,
+    which they keep the robot off, crashed it twice as often."""
     onward: bool = True
     """Turn round again where the robot finds itself driving back along its own track, then not
     again for a while (:mod:`~torchrl_explore.control.onward`): in wide corridors the network
@@ -121,7 +134,7 @@ class ShieldConfig:
         if self.horizon > 5 or self.hold > 20:
             raise ValueError(f"ShieldConfig.horizon must be at most 5 (3 ** horizon sequences) and hold at most 20, "
                              f"got {self.horizon} and {self.hold}")
-        for name in ("fill", "onward"):
+        for name in ("fill", "carve", "onward"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ShieldConfig.{name} must be true or false, got {getattr(self, name)!r}")
         for name, top in (("margin", 1), ("contact_margin", 1), ("extend", 2), ("shadow", 1)):
@@ -262,6 +275,10 @@ class DepthShield:
         self._valid = self._valid.roll(1, 1)
         near, seen = self._scan(depth[:, :, ::stride])
         f = self.camera.mount_forward
+        if self.config.carve:  # the older frames' surfaces past the view's edge this frame sees through
+            edges = slice(near.shape[1], near.shape[1] + 2 * len(self._edge_reach))
+            reads = torch.where(seen, near, self.camera.max_range)
+            self._valid[:, 1:, edges] &= ~_seen_through(self._points[:, 1:, edges], reads, self._lateral, f)
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
         half = EDGE_SPAN // 2
         edges = [_extend(points[:, [i, m, j]], seen[:, i] & seen[:, m] & seen[:, j], self._edge_reach)
@@ -370,6 +387,22 @@ def _extend(span: torch.Tensor, valid: torch.Tensor, reach: torch.Tensor):
     return edge[:, None] + direction[:, None] * reach[None, :, None], ok[:, None].expand(-1, reach.numel())
 
 
+def _seen_through(points: torch.Tensor, reads: torch.Tensor, lateral: torch.Tensor, eye: float) -> torch.Tensor:
+    """Which points (N, ..., 2: ahead of the base, left) lie between the kept columns of a frame
+    whose nearest readings are ``reads`` (N, C; nothing seen: the camera's range) and nearer than
+    both columns either side of them by :data:`CARVE_SLACK`; ``lateral`` (C,) is each kept
+    column's leftward offset per metre of depth (evenly spaced, the first the leftmost), ``eye``
+    the camera's metres ahead of the base."""
+    depth = points[..., 0] - eye
+    ratio = points[..., 1] / depth.clamp(min=1e-4)
+    at = (lateral[0] - ratio) / (lateral[0] - lateral[1])  # fractional kept column
+    inside = (depth > 0) & (at >= 0) & (at <= lateral.numel() - 1)
+    left = at.clamp(0, lateral.numel() - 1).floor().long()
+    right = (left + 1).clamp(max=lateral.numel() - 1)
+    far = torch.minimum(reads.gather(1, left.flatten(1)), reads.gather(1, right.flatten(1))).view_as(depth)
+    return inside & (depth < far - CARVE_SLACK)
+
+
 def _fill(points: torch.Tensor, seen: torch.Tensor, at: torch.Tensor):
     """Points (N, (C - 1) * F, 2) between each two neighbouring columns' points (N, C, 2), ``at``
     (F,) metres from the first towards the second, and whether they count: where both columns
@@ -399,4 +432,4 @@ def _shadow(points: torch.Tensor, seen: torch.Tensor, eye: float, at: torch.Tens
     return behind.flatten(1, 2), cast[..., None].expand(-1, -1, at.numel()).flatten(1, 2)
 
 
-__all__ = ["DepthShield", "EDGE_BEND", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
+__all__ = ["CARVE_SLACK", "DepthShield", "EDGE_BEND", "EDGE_JUMP", "EDGE_SPAN", "EXTEND_SPACING", "FILL_JUMP", "FLOOR_SIGMAS", "FLOOR_SLACK", "ShieldConfig"]
