@@ -128,7 +128,8 @@ class OnwardRule:
 
     def __call__(self, chosen: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
         """The commands (N,) to run: ``chosen`` (the shield's), or the turn of a robot turning
-        round where ``allowed`` (N, 3) lets it."""
+        round where ``allowed`` (N, 3) lets it, or at a dead end's mouth the turn other than one
+        back the way it came (:meth:`_at_the_mouth`)."""
         # the points old enough to count, where the robot is back, heading the other way
         heading = self._heading[:, MIN_AGE:]
         back = wrap_angle(heading).abs() > math.radians(BACK)
@@ -171,11 +172,14 @@ class OnwardRule:
         self._turning = torch.where(done, 0.0, self._turning)
         turn = torch.where(self._turning > 0, LEFT, RIGHT)
         use = (self._turning != 0) & allowed.gather(1, turn[:, None])[:, 0]
-        chosen = torch.where(use, turn, chosen)
-        # out of a dead end, near its mouth (the corridor before it within MOUTH_RADIUS): a turn
-        # away from that corridor's heading is the way back; the turn towards it goes out
-        # instead, or forward, where the shield allows either; facing along it, it is left
-        before = before & (distance < MOUTH_RADIUS ** 2)
+        return self._at_the_mouth(torch.where(use, turn, chosen), allowed, before & (distance < MOUTH_RADIUS ** 2))
+
+    def _at_the_mouth(self, chosen: torch.Tensor, allowed: torch.Tensor, before: torch.Tensor) -> torch.Tensor:
+        """Out of a dead end, near its mouth (``before`` (N, points): the track of the corridor
+        before it within :data:`MOUTH_RADIUS`): a turn away from that corridor's heading is the way
+        back, and the turn towards it goes out instead, or forward, where the shield allows
+        either; facing along it, the robot is past the mouth."""
+        heading = self._heading[:, MIN_AGE:]
         towards = wrap_angle(heading.gather(1, before.float().argmax(1, keepdim=True))[:, 0])
         mouth = self._leaving & (self._turning == 0) & before.any(1)
         self._leaving = self._leaving & ~(mouth & (towards.abs() < math.radians(MOUTH_ALIGNED)))
