@@ -165,38 +165,15 @@ def _column_frame(depth: torch.Tensor) -> torch.Tensor:
     return column[None, None, :].expand(1, camera.height, camera.width).clone()
 
 
-@pytest.mark.parametrize("surface, extended", [("wall", True), ("cylinder", False)])
-def test_a_surface_at_the_view_s_edge_is_followed_on_only_where_it_is_straight(surface, extended):
-    """The view's right edge cuts, 1 m off, a flat wall at a slant or a 0.2 m cylinder through its
-    middle (every column reads the same depth down the frame). The wall is followed 0.5 m past
-    the edge (``extend``), on its own line; the cylinder's edge turns away (by 11 degrees over
-    the columns the shield follows it through), and its tangent, which would wall off the floor
-    beside it, is not laid."""
+def _edge_wall() -> tuple[torch.Tensor, torch.Tensor]:
+    """The point 1 m along the view's right edge ray (camera frame) and the normal of a wall
+    through it 40 degrees off that ray."""
     from torchrl_explore.batched.render import column_lateral
     from torchrl_explore.sim.config import CameraConfig
 
-    camera = CameraConfig()
-    lateral = column_lateral(camera)  # metres to the left per metre of depth, per column
-    bearing = math.atan(float(lateral[-1]))  # the right edge's ray
-    centre = torch.tensor([math.cos(bearing), math.sin(bearing)])  # 1 m along it, camera frame
-    rays = torch.stack([torch.ones_like(lateral), lateral], -1)  # a column's point per metre of depth
-    if surface == "wall":  # through that point, 40 degrees off the ray
-        normal = torch.tensor([math.cos(bearing + math.radians(50)), math.sin(bearing + math.radians(50))])
-        depth = (normal @ centre) / (rays @ normal)
-        depth = torch.where(depth > 0, depth, torch.full_like(depth, math.inf))
-    else:  # the nearer of a ray's two crossings of the circle
-        a, b, c = (rays * rays).sum(-1), -2 * rays @ centre, float(centre @ centre) - 0.2 ** 2
-        disc = b * b - 4 * a * c
-        depth = torch.where(disc > 0, (-b - disc.clamp(min=0).sqrt()) / (2 * a), torch.full_like(a, math.inf))
-    shield = DepthShield(ShieldConfig())
-    shield(_column_frame(depth), torch.zeros(1, 3), torch.full((1,), REST))
-    kept, reach = len(range(0, camera.width, shield.config.column_stride)), len(shield._edge_reach)
-    right = slice(kept + reach, kept + 2 * reach)  # the right edge's points, after the left's
-    points, valid = shield._points[0, 0, right], shield._valid[0, 0, right]
-    assert int(valid.sum()) == (reach if extended else 0)
-    if extended:  # on the wall's line, beyond the edge column's point
-        eye = torch.tensor([camera.mount_forward, 0.0])
-        assert torch.allclose((points - eye) @ normal, (normal @ centre).expand(reach), atol=1e-4)
+    bearing = math.atan(float(column_lateral(CameraConfig())[-1]))
+    centre = torch.tensor([math.cos(bearing), math.sin(bearing)])
+    return centre, torch.tensor([math.cos(bearing + math.radians(50)), math.sin(bearing + math.radians(50))])
 
 
 def _wall_frame(normal: torch.Tensor, offset: float, pose: torch.Tensor) -> torch.Tensor:
@@ -215,6 +192,37 @@ def _wall_frame(normal: torch.Tensor, offset: float, pose: torch.Tensor) -> torc
     return _column_frame(torch.where(depth > 0, depth, torch.full_like(depth, math.inf)))
 
 
+@pytest.mark.parametrize("surface, extended", [("wall", True), ("cylinder", False)])
+def test_a_surface_at_the_view_s_edge_is_followed_on_only_where_it_is_straight(surface, extended):
+    """The view's right edge cuts, 1 m off, a flat wall at a slant or a 0.2 m cylinder through its
+    middle (every column reads the same depth down the frame). The wall is followed 0.5 m past
+    the edge (``extend``), on its own line; the cylinder's edge turns away (by 11 degrees over
+    the columns the shield follows it through), and its tangent, which would wall off the floor
+    beside it, is not laid."""
+    from torchrl_explore.batched.render import column_lateral
+    from torchrl_explore.sim.config import CameraConfig
+
+    camera = CameraConfig()
+    lateral = column_lateral(camera)  # metres to the left per metre of depth, per column
+    centre, normal = _edge_wall()
+    if surface == "wall":
+        frame = _wall_frame(normal, float(normal @ centre), torch.zeros(3))
+    else:  # the nearer of a ray's two crossings of the circle
+        rays = torch.stack([torch.ones_like(lateral), lateral], -1)  # a column's point per metre of depth
+        a, b, c = (rays * rays).sum(-1), -2 * rays @ centre, float(centre @ centre) - 0.2 ** 2
+        disc = b * b - 4 * a * c
+        frame = _column_frame(torch.where(disc > 0, (-b - disc.clamp(min=0).sqrt()) / (2 * a), torch.full_like(a, math.inf)))
+    shield = DepthShield(ShieldConfig())
+    shield(frame, torch.zeros(1, 3), torch.full((1,), REST))
+    kept, reach = len(range(0, camera.width, shield.config.column_stride)), len(shield._edge_reach)
+    right = slice(kept + reach, kept + 2 * reach)  # the right edge's points, after the left's
+    points, valid = shield._points[0, 0, right], shield._valid[0, 0, right]
+    assert int(valid.sum()) == (reach if extended else 0)
+    if extended:  # on the wall's line, beyond the edge column's point
+        eye = torch.tensor([camera.mount_forward, 0.0])
+        assert torch.allclose((points - eye) @ normal, (normal @ centre).expand(reach), atol=1e-4)
+
+
 @pytest.mark.parametrize("wall_there", [False, True])
 def test_a_guess_a_later_frame_sees_through_is_dropped(wall_there):
     """The wall of the test above, followed past the view's right edge (seen in the right quarter of
@@ -224,13 +232,10 @@ def test_a_guess_a_later_frame_sees_through_is_dropped(wall_there):
     and kept without it; where they read the wall, it stays. What the frames read, and the
     shadow, are never dropped."""
     from torchrl_explore.batched.motion import COMMAND_RESPONSE, step_poses
-    from torchrl_explore.batched.render import column_lateral
     from torchrl_explore.sim.config import CameraConfig
 
     camera = CameraConfig()
-    bearing = math.atan(float(column_lateral(camera)[-1]))
-    centre = torch.tensor([math.cos(bearing), math.sin(bearing)])
-    normal = torch.tensor([math.cos(bearing + math.radians(50)), math.sin(bearing + math.radians(50))])
+    centre, normal = _edge_wall()
     offset = float(normal @ centre)
     response = torch.tensor(COMMAND_RESPONSE)
     for carve in (True, False):

@@ -276,9 +276,9 @@ class DepthShield:
         near, seen = self._scan(depth[:, :, ::stride])
         f = self.camera.mount_forward
         if self.config.carve:  # the older frames' surfaces past the view's edge this frame sees through
-            edges = slice(near.shape[1], near.shape[1] + 2 * len(self._edge_reach))
+            past_edge = slice(near.shape[1], near.shape[1] + 2 * len(self._edge_reach))
             reads = torch.where(seen, near, self.camera.max_range)
-            self._valid[:, 1:, edges] &= ~_seen_through(self._points[:, 1:, edges], reads, self._lateral, f)
+            self._valid[:, 1:, past_edge] &= ~_seen_through(self._points[:, 1:, past_edge], reads, self._lateral, f)
         points = torch.stack([f + near, near * self._lateral], -1)  # (N, columns, 2)
         half = EDGE_SPAN // 2
         edges = [_extend(points[:, [i, m, j]], seen[:, i] & seen[:, m] & seen[:, j], self._edge_reach)
